@@ -103,6 +103,19 @@ def bench_encoders(repeats: int) -> dict[str, float]:
     return benchmark_encoders(repeats=repeats)
 
 
+def bench_quality_vs_steps(repeats: int) -> dict[str, float]:
+    from app.bench_quality import bench_quality
+    from engine.checkpoint import shipped_checkpoint_dir
+    from engine.errors import CheckpointError
+
+    try:
+        shipped_checkpoint_dir()
+    except CheckpointError as exc:
+        print(f"  skipped: {exc}")
+        return {}
+    return bench_quality(n_clips=max(2, repeats // 2 + 1) if repeats < 15 else 12)
+
+
 def run_benchmarks(quick: bool = False, out: Path | None = None) -> int:
     repeats = 3 if quick else 15
     header = {
@@ -115,7 +128,7 @@ def run_benchmarks(quick: bool = False, out: Path | None = None) -> int:
     print("egoprimo bench: " + ", ".join(f"{k} {v}" for k, v in header.items()))
     results: dict[str, float] = {}
     for name, bench in (("motion", bench_motion), ("model", bench_model), ("synth", bench_synth),
-                        ("encoders", bench_encoders)):
+                        ("encoders", bench_encoders), ("quality vs steps", bench_quality_vs_steps)):
         print(f"[{name}]")
         for key, value in bench(repeats).items():
             results[key] = value

@@ -58,8 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--prompt", required=True, help="what the person does, e.g. 'wave with the right hand'")
     gen.add_argument("--clip", type=Path, help="clip whose egocentric frames / head poses condition the motion")
     gen.add_argument("--task", choices=("gen", "recon", "forecast"), default="gen", help="generation (default), reconstruction or forecasting")
-    gen.add_argument("--checkpoint", type=Path, required=True,
-                     help="model checkpoint folder written by `egoprimo train` (required for now: no checkpoint is shipped yet)")
+    gen.add_argument("--checkpoint", type=Path,
+                     help="model checkpoint folder written by `egoprimo train` (default: the shipped small model, "
+                          "assets/checkpoints/small)")
     gen.add_argument("--steps", type=int, default=50, help="sampler steps (default 50)")
     gen.add_argument("--sampler", choices=("euler", "heun"), default="euler",
                      help="euler (default, one model call a step) or heun (second order, two calls a step)")

@@ -6,18 +6,18 @@ from pathlib import Path
 
 import torch
 
-from engine.checkpoint import load_checkpoint
+from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
 from engine.data.clip import read_clip, write_clip
 from engine.generate import generate_motion
 
 
-def generate_command(prompt: str, checkpoint: Path, out: Path, clip: Path | None = None, task: str = "gen",
+def generate_command(prompt: str, checkpoint: Path | None, out: Path, clip: Path | None = None, task: str = "gen",
                      steps: int = 50, sampler: str = "euler", seed: int = 0, duration: float = 8.0,
                      guidance: float = 1.0, bvh: Path | None = None, video: Path | None = None,
                      device: str = "cpu", threads: int | None = None) -> int:
     if threads:
         torch.set_num_threads(threads)
-    loaded = load_checkpoint(checkpoint, device=device)
+    loaded = load_checkpoint(checkpoint or shipped_checkpoint_dir(), device=device)
     given = read_clip(clip) if clip is not None else None
     timings: dict = {}
     motion = generate_motion(loaded, prompt, given, task=task, steps=steps, sampler=sampler, seed=seed,

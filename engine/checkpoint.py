@@ -33,6 +33,7 @@ CONFIG_NAME = "config.json"
 STATS_NAME = "stats.safetensors"
 TRAINING_STATE_NAME = "training_state.pt"
 MODEL_CLASSES: dict[str, type[nn.Module]] = {cls.__name__: cls for cls in MODELS.values()}
+SHIPPED_CHECKPOINT = "small"  # assets/checkpoints/<name>: what `generate` and the app load by default
 
 
 @dataclass(frozen=True)
@@ -187,3 +188,23 @@ def load_training_state(directory: str | os.PathLike[str]) -> dict:
         raise CheckpointError(path, "<file>",
                               "missing; this checkpoint cannot be resumed (it was shipped without its training state)")
     return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def shipped_checkpoint_dir(name: str = SHIPPED_CHECKPOINT) -> Path:
+    """The checkpoint folder shipped in assets/checkpoints/ (the default of `generate` and the app)."""
+    from assets import asset_path
+
+    try:
+        return asset_path("checkpoints", name)
+    except FileNotFoundError:
+        raise CheckpointError(Path("assets/checkpoints") / name, "<folder>",
+                              "the shipped checkpoint is missing from this install; pass --checkpoint RUN/checkpoint "
+                              "(a folder written by `egoprimo train`)") from None
+
+
+def export_checkpoint(source: str | os.PathLike[str], destination: str | os.PathLike[str], half: bool = True) -> Path:
+    """Copy a checkpoint for shipping: the same model and statistics, float16 weights by
+    default, no training state (it cannot be resumed, only used or fine-tuned with --init)."""
+    loaded = load_checkpoint(source)
+    return save_checkpoint(destination, loaded.model, loaded.normalizer, step=loaded.step,
+                           train_config=loaded.train_config, encoders=loaded.encoders, half=half)

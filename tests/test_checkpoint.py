@@ -6,6 +6,7 @@ import torch
 
 from engine.checkpoint import (
     CHECKPOINT_FORMAT,
+    export_checkpoint,
     load_checkpoint,
     load_training_state,
     save_checkpoint,
@@ -72,6 +73,18 @@ def test_training_state_round_trip(tmp_path):
     assert load_checkpoint(tmp_path / "c").has_training_state
     back = load_training_state(tmp_path / "c")
     assert back["step"] == 3 and torch.equal(back["rng"], state["rng"])
+
+
+def test_export_for_shipping_drops_the_training_state_and_halves_the_weights(tmp_path):
+    model, stats = trained_like(), normalizer()
+    save_checkpoint(tmp_path / "run", model, stats, step=12, train_config={"lr": 2e-4}, encoders={"text": "t@1"},
+                    training_state={"step": 12})
+    shipped = load_checkpoint(export_checkpoint(tmp_path / "run", tmp_path / "ship"))
+    assert shipped.dtype == "float16" and not shipped.has_training_state
+    assert shipped.step == 12 and shipped.train_config == {"lr": 2e-4} and shipped.encoders == {"text": "t@1"}
+    torch.testing.assert_close(outputs(shipped.model), outputs(model), atol=2e-2, rtol=2e-2)
+    with pytest.raises(CheckpointError, match="cannot be resumed"):
+        load_training_state(tmp_path / "ship")
 
 
 def _saved(tmp_path):

@@ -19,8 +19,10 @@ when the neutral body stands on the floor: ankle ~9.2 cm, toe 3.6 cm). A foot pl
 on the floor has sole height ~0. Other joints are used as they are (a conservative
 stand-in: the mesh surface lies a few centimetres below them).
 
-Metrics in an evaluator's latent space (M-FID, SemSim, R-precision, diversity) need
-the text-motion evaluator of issue 5 and will be added here with it.
+Metrics in an evaluator's latent space (M-FID, SemSim, R-precision, diversity) take
+(N, D) embeddings from the text-motion evaluator of issue 5 (TMR-style encoders over
+the HumanML3D-style features of `engine.hml_features`); the section on them names
+their sources (HumanML3D's evaluation, TMR, UniEgoMotion).
 """
 
 from __future__ import annotations
@@ -287,3 +289,295 @@ def joint_limit_violation_ratio(pose_aa) -> float:
     if pose_aa.ndim != 3 or pose_aa.shape[1:] != (sk.NUM_JOINTS, 3):
         raise ValueError(f"joint_limit_violation_ratio: pose_aa must be (T, 24, 3) axis-angle, got {pose_aa.shape}")
     return float(np.asarray(joint_limit_violations(pose_aa), bool).mean())
+
+
+# ----------------------------------------------------------------------------- evaluator latent space
+#
+# Metrics on embeddings: (N, D) arrays, one row per motion (or text), from the text-motion
+# evaluator (TMR-style encoders over `engine.hml_features` features, 256-d latents).
+# Sources: HumanML3D's evaluation (Guo et al. 2022: FID, R-precision over batches of 32,
+# diversity over 300 pairs), TMR (Petrovich et al. 2023: cosine similarity), UniEgoMotion
+# (M-FID of L2-normalised embeddings, SemSim).
+
+R_PRECISION_BATCH = 32  # HumanML3D: R-precision ranks each text against 32 motions
+DIVERSITY_PAIRS = 300  # HumanML3D: diversity over 300 random pairs
+
+
+def _embeddings(x, name: str, fn: str, min_rows: int = 1) -> np.ndarray:
+    x = np.asarray(x, np.float64)
+    if x.ndim != 2 or x.shape[0] < min_rows or x.shape[1] < 1:
+        raise ValueError(f"{fn}: {name} must be (N>={min_rows}, D) embeddings, one row per sample, got shape {x.shape}")
+    if not np.isfinite(x).all():
+        raise ValueError(f"{fn}: {name} has {int((~np.isfinite(x)).sum())} non-finite values (NaN or inf)")
+    return x
+
+
+def _unit_rows(x: np.ndarray, name: str, fn: str) -> np.ndarray:
+    norm = np.linalg.norm(x, axis=-1, keepdims=True)
+    if (norm < 1e-12).any():
+        raise ValueError(f"{fn}: {name} has {int((norm < 1e-12).sum())} rows of zero length (no direction to compare)")
+    return x / norm
+
+
+def _same_shape(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str, fn: str) -> None:
+    if a.shape != b.shape:
+        raise ValueError(f"{fn}: {name_a} {a.shape} and {name_b} {b.shape} must have the same shape (matching rows)")
+
+
+def frechet_distance(a, b) -> float:
+    """Frechet distance between Gaussians fitted to two embedding sets (the FID formula).
+
+    a: (N, D), b: (M, D) with N, M >= 2. With means mu and covariances S (unbiased,
+    `np.cov`): ||mu_a - mu_b||^2 + tr(S_a + S_b - 2 (S_a S_b)^(1/2)), in squared
+    embedding units. 0 for identical sets; clamped at 0 against rounding.
+    The matrix square root is scipy.linalg.sqrtm's (the usual FID code's: pytorch-fid,
+    HumanML3D) when scipy is installed, else a symmetric eigendecomposition; both
+    agree on full-rank covariances. Use N, M well above D: with fewer samples than
+    dimensions the covariances are singular and sqrtm loses digits (~1e-7).
+    Source: HumanML3D's evaluation (FID), after Heusel et al. 2017.
+    """
+    a = _embeddings(a, "a", "frechet_distance", min_rows=2)
+    b = _embeddings(b, "b", "frechet_distance", min_rows=2)
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"frechet_distance: a {a.shape} and b {b.shape} have different embedding sizes D")
+    mu_a, mu_b = a.mean(axis=0), b.mean(axis=0)
+    S_a, S_b = np.atleast_2d(np.cov(a, rowvar=False)), np.atleast_2d(np.cov(b, rowvar=False))  # (D, D)
+    d2 = float(((mu_a - mu_b) ** 2).sum() + np.trace(S_a) + np.trace(S_b) - 2.0 * _trace_sqrt_product(S_a, S_b))
+    return max(d2, 0.0)
+
+
+def _trace_sqrt_product(S_a: np.ndarray, S_b: np.ndarray, use_scipy: bool | None = None) -> float:
+    """tr((S_a S_b)^(1/2)) for symmetric PSD S_a, S_b: scipy's sqrtm (use_scipy None: when
+    installed), or tr((S_a^(1/2) S_b S_a^(1/2))^(1/2)) by symmetric eigendecompositions
+    (the same number: the two products are similar matrices)."""
+    if use_scipy is None:
+        try:
+            import scipy.linalg  # noqa: F401  (optional: not a dependency of the project)
+
+            use_scipy = True
+        except ImportError:
+            use_scipy = False
+    if use_scipy:
+        import scipy.linalg
+
+        covmean = scipy.linalg.sqrtm(S_a @ S_b)
+        if not np.isfinite(covmean).all():  # singular product: regularise, as pytorch-fid does
+            eps = 1e-6 * np.eye(len(S_a))
+            covmean = scipy.linalg.sqrtm((S_a + eps) @ (S_b + eps))
+        return float(np.trace(covmean).real)
+    w, V = np.linalg.eigh(S_a)
+    sqrt_a = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T  # S_a^(1/2)
+    m = sqrt_a @ S_b @ sqrt_a
+    return float(np.sqrt(np.clip(np.linalg.eigvalsh((m + m.T) / 2.0), 0.0, None)).sum())
+
+
+def m_fid(pred_emb, gt_emb) -> float:
+    """M-FID: `frechet_distance` of the L2-normalised (unit-length) embeddings of the
+    generated (pred_emb (N, D)) and ground-truth (gt_emb (M, D)) motions. Unitless
+    (squared distances on the unit sphere, 0..~4); lower is better, 0 for identical sets.
+    Source: UniEgoMotion (REFERENCES.md), with its TMR-style evaluator."""
+    pred = _unit_rows(_embeddings(pred_emb, "pred_emb", "m_fid", min_rows=2), "pred_emb", "m_fid")
+    gt = _unit_rows(_embeddings(gt_emb, "gt_emb", "m_fid", min_rows=2), "gt_emb", "m_fid")
+    if pred.shape[1] != gt.shape[1]:
+        raise ValueError(f"m_fid: pred_emb {pred.shape} and gt_emb {gt.shape} have different embedding sizes D")
+    return frechet_distance(pred, gt)
+
+
+def sem_sim(pred_emb, gt_emb) -> float:
+    """SemSim: mean over i of cos(gt_i, pred_i) / 2 + 0.5, for matching rows of pred_emb
+    and gt_emb (N, D): each generated motion against its own ground truth. Unitless in
+    [0, 1]: 1 for identical directions, 0.5 orthogonal, 0 opposite; higher is better.
+    Source: UniEgoMotion (REFERENCES.md)."""
+    pred = _unit_rows(_embeddings(pred_emb, "pred_emb", "sem_sim"), "pred_emb", "sem_sim")
+    gt = _unit_rows(_embeddings(gt_emb, "gt_emb", "sem_sim"), "gt_emb", "sem_sim")
+    _same_shape(pred, gt, "pred_emb", "gt_emb", "sem_sim")
+    return float(((pred * gt).sum(axis=-1) / 2.0 + 0.5).mean())
+
+
+def r_precision(
+    text_emb, motion_emb, batch: int = R_PRECISION_BATCH, top_k: tuple[int, ...] = (1, 2, 3), seed: int | None = 0
+) -> dict[int, float]:
+    """R-precision, HumanML3D style: {k: fraction of texts whose own motion ranks in the top k}.
+
+    text_emb, motion_emb: (N, D), row i of each describing the same sample. The pairs
+    are shuffled (`seed`; None keeps their order) and split into batches of `batch` (32);
+    within a batch each text ranks the batch's motions by cosine similarity (TMR's
+    measure; HumanML3D's own evaluator ranks by Euclidean distance of its embeddings).
+    Ties count against the match (its rank is the number of motions at least as similar,
+    itself excluded), so collapsed, all-equal embeddings score 0, not 1. The last
+    N mod `batch` pairs, which do not fill a batch, are dropped, as in HumanML3D's
+    evaluation (its loader drops the last incomplete batch). Chance level is k / batch.
+    Source: HumanML3D's evaluation (top 1/2/3 over batches of 32); TMR (cosine).
+    """
+    fn = "r_precision"
+    text = _unit_rows(_embeddings(text_emb, "text_emb", fn), "text_emb", fn)
+    motion = _unit_rows(_embeddings(motion_emb, "motion_emb", fn), "motion_emb", fn)
+    _same_shape(text, motion, "text_emb", "motion_emb", fn)
+    if batch < 2:
+        raise ValueError(f"{fn}: batch must be at least 2 pairs, got {batch}")
+    if text.shape[0] < batch:
+        raise ValueError(f"{fn}: text_emb and motion_emb hold {text.shape[0]} pairs, fewer than one batch of {batch}")
+    if not top_k or any(not 1 <= int(k) <= batch for k in top_k):
+        raise ValueError(f"{fn}: top_k must be ranks between 1 and batch={batch}, got {top_k}")
+    order = np.arange(text.shape[0]) if seed is None else np.random.default_rng(seed).permutation(text.shape[0])
+    n_batches = text.shape[0] // batch
+    idx = order[: n_batches * batch].reshape(n_batches, batch)  # (B, 32)
+    sim = np.einsum("bid,bjd->bij", text[idx], motion[idx])  # (B, 32 texts, 32 motions) cosine
+    match = np.diagonal(sim, axis1=-2, axis2=-1)[..., None]  # (B, 32, 1)
+    rank = (sim >= match).sum(axis=-1) - 1  # (B, 32) motions at least as similar as the match, itself excluded
+    return {int(k): float((rank < int(k)).mean()) for k in top_k}
+
+
+def diversity(emb, n_pairs: int = DIVERSITY_PAIRS, seed: int = 0) -> float:
+    """Diversity: mean Euclidean distance between the embeddings of `n_pairs` (300) random
+    pairs of distinct samples, in embedding units; higher means more varied motions.
+
+    emb: (N >= 2, D). Pairs (i, j) are drawn uniformly among ordered pairs with i != j
+    (`seed`). HumanML3D draws its two index lists independently, so it sometimes pairs a
+    sample with itself (distance 0, a downward bias of about 1/N); it also needs N > 300,
+    which is not required here. Source: HumanML3D's evaluation (diversity, 300 pairs).
+    """
+    emb = _embeddings(emb, "emb", "diversity", min_rows=2)
+    if n_pairs < 1:
+        raise ValueError(f"diversity: n_pairs must be at least 1, got {n_pairs}")
+    rng = np.random.default_rng(seed)
+    n = emb.shape[0]
+    first = rng.integers(0, n, n_pairs)
+    second = (first + rng.integers(1, n, n_pairs)) % n  # never the same sample
+    return float(np.linalg.norm(emb[first] - emb[second], axis=-1).mean())
+
+
+# ----------------------------------------------------------------------------- objects and the head
+
+EFFECTOR_JOINTS: dict[str, int] = {
+    name: sk.JOINT_INDEX[name]
+    for name in ("left_ankle", "right_ankle", "left_foot", "right_foot", "left_wrist", "right_wrist")
+}  # joints that touch objects: ankles 7, 8 and toes 10, 11 (kicks, steps), wrists 20, 21 (reaches, grasps)
+HEAD_JOINT = sk.JOINT_INDEX["head"]  # 15
+OBJECT_CONTACT_THRESHOLD_M = 0.15  # an object-directed motion hits when its effector comes this close
+
+
+def _finite_joints(joints, name: str, fn: str, min_frames: int = 1) -> np.ndarray:
+    joints = _joints(joints, fn, min_joints=1, min_frames=min_frames)  # the message names `joints`
+    if not np.isfinite(joints).all():
+        raise ValueError(f"{fn}: {name} has {int((~np.isfinite(joints)).sum())} non-finite values (NaN or inf)")
+    return joints
+
+
+def object_contact_error_m(joints, joint_index: int, target_xyz, contact_frame: int | None = None) -> float:
+    """Distance, meters, between an effector joint and an object's target point at contact.
+
+    joints: (T, J, 3) world joints (m). joint_index: the effector, see `EFFECTOR_JOINTS`
+    (ankles 7/8 or toes 10/11 for a kick or a step onto something, wrists 20/21 for a
+    reach or a grasp). target_xyz: (3,) a fixed target, or (T, 3) a moving one, world m.
+    contact_frame: the frame of contact when it is known (e.g. the annotated moment of a
+    kick); None takes the frame of closest approach, so the error is the minimum
+    distance over the clip. 0 when the effector passes through the target.
+    Source: the project's object-directed tasks (UniEgoMotion reports none).
+    """
+    fn = "object_contact_error_m"
+    joints = _finite_joints(joints, "joints", fn)
+    if joints.ndim != 3:
+        raise ValueError(f"{fn}: joints must be one motion (T, J, 3), got {joints.shape}")
+    n_frames, n_joints = joints.shape[:2]
+    is_index = isinstance(joint_index, (int, np.integer)) and not isinstance(joint_index, bool)
+    if not is_index or not 0 <= joint_index < n_joints:
+        raise ValueError(f"{fn}: joint_index must be a joint index in [0, {n_joints}), got {joint_index!r}")
+    target = np.asarray(target_xyz, np.float64)
+    if target.shape not in ((3,), (n_frames, 3)):
+        raise ValueError(f"{fn}: target_xyz must be (3,) or (T={n_frames}, 3) world positions in m, got {target.shape}")
+    if not np.isfinite(target).all():
+        raise ValueError(f"{fn}: target_xyz has non-finite values (NaN or inf)")
+    dist = np.linalg.norm(joints[:, joint_index] - target, axis=-1)  # (T,)
+    if contact_frame is None:
+        return float(dist.min())
+    if isinstance(contact_frame, bool) or not isinstance(contact_frame, (int, np.integer)):
+        raise ValueError(f"{fn}: contact_frame must be a frame index or None, got {contact_frame!r}")
+    if not 0 <= contact_frame < n_frames:
+        raise ValueError(f"{fn}: contact_frame {contact_frame} is outside the motion's {n_frames} frames")
+    return float(dist[contact_frame])
+
+
+def object_directed_accuracy(errors_m, threshold_m: float = OBJECT_CONTACT_THRESHOLD_M) -> float:
+    """Fraction of object-directed motions whose contact error (`object_contact_error_m`,
+    meters) is within `threshold_m` (<=, default 0.15 m). errors_m: (N,) >= 0.
+    Unitless in [0, 1]; higher is better. Source: the project's object-directed tasks."""
+    fn = "object_directed_accuracy"
+    errors = np.asarray(errors_m, np.float64)
+    if errors.ndim != 1 or errors.size == 0:
+        raise ValueError(f"{fn}: errors_m must be (N>=1,) distances in m, got shape {errors.shape}")
+    if not np.isfinite(errors).all() or (errors < 0).any():
+        raise ValueError(f"{fn}: errors_m must be finite distances >= 0 m (found NaN, inf or a negative value)")
+    if not np.isfinite(threshold_m) or threshold_m <= 0:
+        raise ValueError(f"{fn}: threshold_m must be a positive distance in m, got {threshold_m}")
+    return float((errors <= threshold_m).mean())
+
+
+def head_consistency(pred_head_xyz, observed_head_xyz, fps: float = FPS) -> dict[str, float]:
+    """How well a generated head follows the observed (egocentric camera) head trajectory.
+
+    pred_head_xyz: (T >= 2, 3) the generated head joint (`HEAD_JOINT`, 15), world m.
+    observed_head_xyz: (T, 3) the observed head (device) positions, world m, same frames.
+    Returns
+    - position_m: mean over frames of |pred_t - observed_t|, meters. The camera sits in
+      front of and above the head joint (a mounting offset of ~10 cm), so even a perfect
+      body scores about that offset here.
+    - velocity_m_per_s: mean over the T - 1 steps of |v_pred - v_observed|, m/s, with
+      v = frame difference * fps. A constant mounting offset cancels: a perfect body
+      scores 0 (head rotation moves the camera a little relative to the joint).
+    Lower is better. Source: the project's egocentric conditioning checks (the head
+    trajectory is UniEgoMotion's condition, REFERENCES.md; it reports no such metric)."""
+    fn = "head_consistency"
+    pred = np.asarray(pred_head_xyz, np.float64)
+    obs = np.asarray(observed_head_xyz, np.float64)
+    for name, x in (("pred_head_xyz", pred), ("observed_head_xyz", obs)):
+        if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] < 2:
+            raise ValueError(f"{fn}: {name} must be (T>=2, 3) world positions in m, got shape {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValueError(f"{fn}: {name} has {int((~np.isfinite(x)).sum())} non-finite values (NaN or inf)")
+    _same_shape(pred, obs, "pred_head_xyz", "observed_head_xyz", fn)
+    if not np.isfinite(fps) or fps <= 0:
+        raise ValueError(f"{fn}: fps must be a positive number of frames per second, got {fps}")
+    velocity_error = np.linalg.norm(np.diff(pred, axis=0) - np.diff(obs, axis=0), axis=-1) * fps  # (T-1,) m/s
+    return {
+        "position_m": float(np.linalg.norm(pred - obs, axis=-1).mean()),
+        "velocity_m_per_s": float(velocity_error.mean()),
+    }
+
+
+# ----------------------------------------------------------------------------- motion descriptors
+
+
+def motion_descriptors(joints, fps: float = FPS) -> dict[str, float]:
+    """A few readable numbers that say what a motion does (to check it follows its prompt).
+
+    joints: (T, >= 22, 3) world z-up, meters. Returns:
+      forward_m            pelvis displacement from the first to the last frame along the first
+                           frame's heading (hips' across vector rotated to forward), m
+      yaw_deg              heading change from the first to the last frame, degrees, left positive
+      pelvis_drop_m        first frame's pelvis height minus its lowest, m (squats, sitting, bending)
+      pelvis_rise_m        highest pelvis height minus the first frame's, m (jumps)
+      rwrist_over_head_s   time the right wrist is above the head joint, s (waves, raised hands)
+      lwrist_over_head_s   the same for the left wrist, s
+      foot_lift_m          the higher of the two ankles' rise above their lowest point, m (kicks, steps)
+    """
+    j = _joints(joints, "motion_descriptors", min_frames=2)
+    pelvis, head = j[:, 0], j[:, 15]
+
+    def heading(t: int) -> float:
+        across = j[t, 1] - j[t, 2]  # right hip -> left hip: points to the body's left
+        return float(np.arctan2(-across[0], across[1]))  # forward = across rotated by -90 deg about z
+
+    h0 = heading(0)
+    forward = np.array([np.cos(h0), np.sin(h0)])
+    yaw = np.degrees(np.angle(np.exp(1j * (heading(len(j) - 1) - h0))))
+    ankles = j[:, [7, 8], 2]
+    return {
+        "forward_m": float((pelvis[-1, :2] - pelvis[0, :2]) @ forward),
+        "yaw_deg": float(yaw),
+        "pelvis_drop_m": float(pelvis[0, 2] - pelvis[:, 2].min()),
+        "pelvis_rise_m": float(pelvis[:, 2].max() - pelvis[0, 2]),
+        "rwrist_over_head_s": float((j[:, 21, 2] > head[:, 2]).sum() / fps),
+        "lwrist_over_head_s": float((j[:, 20, 2] > head[:, 2]).sum() / fps),
+        "foot_lift_m": float((ankles.max(axis=0) - ankles.min(axis=0)).max()),
+    }

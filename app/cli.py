@@ -15,7 +15,6 @@ EXIT_BAD_INPUT = 1
 
 NOT_BUILT: dict[str, str] = {
     "run": "the streaming engine, REPL and simulation (issue 8; Zenoh and the browser view: issue 9)",
-    "train-evaluator": "the text-motion evaluator (issue 5)",
     "eval": "the evaluation and the paper's tables (issue 5)",
     "robot retarget": "SMPL -> G1 retargeting with placo (issue 6)",
     "robot play": "kinematic playback of the retargeted G1 (issue 6)",
@@ -137,9 +136,24 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--ckpt-every", type=int, default=1000, help="checkpoint every N steps (default 1000)")
     train.add_argument("--log-every", type=int, default=10, help="log the loss every N steps (default 10)")
 
-    tev = _add(sub, "train-evaluator", help="train the text-motion evaluator (TMR-style)")
-    tev.add_argument("--data", type=Path, required=True, help="dataset folder with texts")
-    tev.add_argument("--out", type=Path, required=True, help="evaluator checkpoint folder")
+    tev = _add(sub, "train-evaluator", help="train the text-motion evaluator (TMR-style)", description=(
+        "Train the TMR-style text-motion evaluator that M-FID, SemSim and R-precision use: a motion\n"
+        "encoder (HumanML3D-style 263-d features of 8 s windows) and a text encoder (all-MiniLM-L6-v2\n"
+        "tokens) aligned by a contrastive loss on the windows with narrations of the train split.\n"
+        "Writes OUT/model.safetensors and OUT/config.json (the evaluator, with its feature statistics),\n"
+        "OUT/loss.csv, and OUT/retrieval.json: text -> motion R@1/5/10, MedR and R-precision top-1/2/3\n"
+        "on the held-out split (test, or val when test is empty), also printed."),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    tev.add_argument("--data", type=Path, action="append", required=True, metavar="DIR",
+                     help="dataset folder with narrations (manifest.json); repeatable")
+    tev.add_argument("--out", type=Path, required=True, help="evaluator folder to write")
+    tev.add_argument("--steps", type=int, default=3000, help="optimizer steps (default 3000)")
+    tev.add_argument("--batch-size", type=int, default=64, help="windows per batch (default 64)")
+    tev.add_argument("--lr", type=float, default=1e-4, help="AdamW learning rate (default 1e-4)")
+    tev.add_argument("--preset", choices=("tiny", "small"), default="small",
+                     help="evaluator size (default small: TMR's width 256, 4 heads, latent 256)")
+    tev.add_argument("--threads", type=int, help="torch CPU threads")
+    tev.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
     ev = _add(sub, "eval", help="metrics and the paper's tables for a checkpoint")
     ev.add_argument("--checkpoint", type=Path, required=True, help="generator checkpoint")
@@ -227,6 +241,11 @@ def main(argv: list[str] | None = None) -> int:
             return train_command(args.data, args.preset, args.out, args.steps, args.resume, args.init, args.device,
                                  args.threads, args.batch_size, args.lr, args.seed, args.ckpt_every, args.log_every,
                                  args.lr_schedule)
+        if name == "train-evaluator":
+            from app.train_evaluator_command import train_evaluator_command
+
+            return train_evaluator_command(args.data, args.out, args.steps, args.batch_size, args.lr, args.preset,
+                                           args.threads, args.seed)
         if name == "bench":
             from app.bench import run_benchmarks
 

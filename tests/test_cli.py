@@ -28,7 +28,7 @@ def test_python_dash_m_works():
 
 @pytest.mark.parametrize("argv", [
     [], ["run", "--headless"],
-    ["train-evaluator", "--data", "d", "--out", "e"], ["eval", "--checkpoint", "c", "--data", "d", "--out", "o"],
+    ["eval", "--checkpoint", "c", "--data", "d", "--out", "o"],
     ["robot", "retarget", "m.npz", "--out", "r.csv"], ["robot", "play", "r.csv"], ["robot", "track", "m.npz"],
     ["replay", "s.mcap"], ["export", "s.mcap"],
 ])

@@ -60,9 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--checkpoint", type=Path,
                      help="model checkpoint folder written by `egoprimo train` (default: the shipped small model, "
                           "assets/checkpoints/small)")
-    gen.add_argument("--steps", type=int, default=50, help="sampler steps (default 50)")
-    gen.add_argument("--sampler", choices=("euler", "heun"), default="euler",
-                     help="euler (default, one model call a step) or heun (second order, two calls a step)")
+    gen.add_argument("--steps", type=int, default=50,
+                     help="sampler steps (default 50; for ddpm, respaced timesteps of 1000, 1000 = the full schedule)")
+    gen.add_argument("--sampler", choices=("euler", "heun", "ddpm"),
+                     help="flow models: euler (default, one model call a step) or heun (second order, two calls a "
+                          "step); DDPM models (uniegomotion): ddpm (default)")
     gen.add_argument("--guidance", type=float, default=1.0,
                      help="classifier-free guidance scale on text and ego (default 1.0: no guidance)")
     gen.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -119,9 +121,14 @@ def build_parser() -> argparse.ArgumentParser:
     dex.add_argument("--bvh", type=Path, help="BVH file to write (y up, meters: Blender's default import)")
     dex.add_argument("--amass", type=Path, help="AMASS-style npz to write (poses (T, 156), trans, mocap_framerate)")
 
-    train = _add(sub, "train", help="train the Triple-stream DiT")
+    train = _add(sub, "train", help="train the Triple-stream DiT (or an ablation / baseline, --model)")
     train.add_argument("--data", action="append", required=True, metavar="DIR[:WEIGHT]", help="dataset folder and its sampling share (repeatable)")
-    train.add_argument("--preset", choices=("tiny", "small", "paper"), default="small", help="model size (default small, the CPU one)")
+    train.add_argument("--model", choices=("triple", "single_concat", "uniegomotion"), default="triple",
+                       help="triple (default, the Triple-stream DiT), single_concat (the ablation) or uniegomotion "
+                            "(the DDPM baseline, trained on the windows with ego frames only)")
+    train.add_argument("--preset", choices=("tiny", "small", "paper"), default="small",
+                       help="model size (default small, the CPU one; uniegomotion's small matches the DiT's 10.1M "
+                            "parameters)")
     train.add_argument("--out", type=Path, required=True, help="run folder (checkpoints, logs)")
     train.add_argument("--steps", type=int, help="optimizer steps")
     train.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")
@@ -240,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
 
             return train_command(args.data, args.preset, args.out, args.steps, args.resume, args.init, args.device,
                                  args.threads, args.batch_size, args.lr, args.seed, args.ckpt_every, args.log_every,
-                                 args.lr_schedule)
+                                 args.lr_schedule, args.model)
         if name == "train-evaluator":
             from app.train_evaluator_command import train_evaluator_command
 

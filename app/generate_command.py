@@ -8,17 +8,18 @@ import torch
 
 from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
 from engine.data.clip import read_clip, write_clip
-from engine.generate import generate_motion
+from engine.generate import DEFAULT_SAMPLER, generate_motion
 
 
 def generate_command(prompt: str, checkpoint: Path | None, out: Path, clip: Path | None = None, task: str = "gen",
-                     steps: int = 50, sampler: str = "euler", seed: int = 0, duration: float = 8.0,
+                     steps: int = 50, sampler: str | None = None, seed: int = 0, duration: float = 8.0,
                      guidance: float = 1.0, bvh: Path | None = None, video: Path | None = None,
                      device: str = "cpu", threads: int | None = None) -> int:
     if threads:
         torch.set_num_threads(threads)
     loaded = load_checkpoint(checkpoint or shipped_checkpoint_dir(), device=device)
     given = read_clip(clip) if clip is not None else None
+    sampler = sampler or DEFAULT_SAMPLER[getattr(type(loaded.model), "objective", "flow_matching")]
     timings: dict = {}
     motion = generate_motion(loaded, prompt, given, task=task, steps=steps, sampler=sampler, seed=seed,
                              duration_s=duration, guidance=guidance, timings=timings)

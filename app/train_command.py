@@ -5,15 +5,17 @@ from __future__ import annotations
 from pathlib import Path
 
 from engine.batching import parse_data_source
+from engine.checkpoint import ALL_MODELS
 from engine.train import TrainConfig, train
 
 
 def train_command(data: list[str], preset: str, out: Path, steps: int | None, resume: bool, init: Path | None,
                   device: str = "cpu", threads: int | None = None, batch_size: int = 16, lr: float = 5e-5,
                   seed: int = 0, ckpt_every: int = 1000, log_every: int = 10,
-                  lr_schedule: str = "constant") -> int:
+                  lr_schedule: str = "constant", model: str = "triple") -> int:
     sources = tuple(parse_data_source(d) for d in data)
-    config = TrainConfig(data=sources, preset=preset, steps=steps or TrainConfig.steps, batch_size=batch_size,
+    config = TrainConfig(data=sources, preset=preset, model_class=ALL_MODELS[model].__name__,
+                         steps=steps or TrainConfig.steps, batch_size=batch_size,
                          lr=lr, lr_schedule=lr_schedule, seed=seed, device=device, threads=threads, ckpt_every=ckpt_every,
                          log_every=log_every)
     result = train(config, out, resume=resume, init=init)

@@ -13,7 +13,9 @@ weight, a window uniformly in it, a task (0.4 / 0.3 / 0.3, engine.tasks), one of
 the window's narrations, and condition dropout (text and ego each hidden with
 p = 0.1) for classifier-free guidance. A global batch is drawn from one rng and
 split by rank, so every DDP rank sees its share of the same batch a single
-process would.
+process would. With `ego_windows_only` (the UniEgoMotion baseline) only windows
+with ego frames are drawn: datasets without any leave the mixture, the others
+keep their weights, and a window is drawn uniformly among a dataset's ego windows.
 """
 
 from __future__ import annotations
@@ -185,6 +187,7 @@ class TrainingData:
         self.texts = texts
         self.t_max = t_max
         self.encoders = encoders or {}
+        self._ego_windows: list[np.ndarray] | None = None  # built by ego_windows() on first use
         for source, recs in zip(self.sources, records, strict=True):
             if not recs:
                 raise DataMixtureError(f"--data {source.path}: no training windows (is its train split empty?)")
@@ -230,19 +233,41 @@ class TrainingData:
             texts = TextTable(encoded.tokens, encoded.token_mask, encoded.pooled)
         return cls(tuple(sources), records, texts, t_max, encoders)
 
-    def normalizer(self) -> Normalizer:
-        """Normalisation statistics of every window of the mixture (each in its own canonical frame)."""
-        return Normalizer.from_features(r.features for recs in self.records for r in recs)
+    def normalizer(self, ego_windows_only: bool = False) -> Normalizer:
+        """Normalisation statistics of every window of the mixture (each in its own canonical frame),
+        or of those with ego frames only."""
+        return Normalizer.from_features(r.features for recs in self.records for r in recs
+                                        if not ego_windows_only or r.image_pooled is not None)
+
+    def ego_windows(self) -> list[np.ndarray]:
+        """Per dataset, the indices (int64) of its windows with ego frames."""
+        if self._ego_windows is None:
+            self._ego_windows = [np.array([i for i, r in enumerate(recs) if r.image_pooled is not None], np.int64)
+                                 for recs in self.records]
+        return self._ego_windows
 
     # --------------------------------------------------------------------- batches
 
     def draw(self, rng: np.random.Generator, batch_size: int, text_dropout: float = 0.1,
-             ego_dropout: float = 0.1) -> list[SampleSpec]:
-        """The random choices of a global batch (the same on every rank for the same rng)."""
+             ego_dropout: float = 0.1, ego_windows_only: bool = False) -> list[SampleSpec]:
+        """The random choices of a global batch (the same on every rank for the same rng);
+        ego_windows_only: only windows with ego frames (see the module doc)."""
+        weights, eligible = self.weights, None
+        if ego_windows_only:
+            eligible = self.ego_windows()
+            has = np.array([len(e) > 0 for e in eligible])
+            if not has.any():
+                raise DataMixtureError(
+                    f"this model trains only on windows with egocentric frames, and none of the --data folders "
+                    f"({', '.join(s.path for s in self.sources)}) has any; add a dataset with ego video")
+            weights = np.where(has, self.weights, 0.0) / self.weights[has].sum()
         specs = []
         for _ in range(batch_size):
-            d = int(rng.choice(len(self.records), p=self.weights))
-            w = int(rng.integers(len(self.records[d])))
+            d = int(rng.choice(len(self.records), p=weights))
+            if eligible is None:
+                w = int(rng.integers(len(self.records[d])))
+            else:
+                w = int(eligible[d][rng.integers(len(eligible[d]))])
             record = self.records[d][w]
             task = sample_task(rng, record.n_valid, self.t_max)
             text_id = int(record.text_ids[rng.integers(len(record.text_ids))]) if record.text_ids else None
@@ -253,9 +278,10 @@ class TrainingData:
         return specs
 
     def sample_batch(self, rng: np.random.Generator, batch_size: int, normalizer: Normalizer, config: ModelConfig,
-                     text_dropout: float = 0.1, ego_dropout: float = 0.1, rank: int = 0, world_size: int = 1) -> Batch:
+                     text_dropout: float = 0.1, ego_dropout: float = 0.1, rank: int = 0, world_size: int = 1,
+                     ego_windows_only: bool = False) -> Batch:
         """Draw a global batch of `batch_size` samples and collate this rank's share (every world_size-th)."""
-        specs = self.draw(rng, batch_size, text_dropout, ego_dropout)
+        specs = self.draw(rng, batch_size, text_dropout, ego_dropout, ego_windows_only)
         return self.collate(specs[rank::world_size], normalizer, config)
 
     def collate(self, specs: list[SampleSpec], normalizer: Normalizer, config: ModelConfig) -> Batch:

@@ -3,7 +3,9 @@
     model.safetensors     the weights to generate with (the EMA weights when written by
                           the trainer); float32, or float16 for shipping
     config.json           format "egoprimo-checkpoint-v1", the model class, its
-                          ModelConfig, the training config, the step, the encoders
+                          config (the class's `config_class`: ModelConfig for the
+                          DiTs, UniEgoMotionConfig for the baseline), the training
+                          config, the step, the encoders
     stats.safetensors     the motion normalisation (engine.motion.Normalizer)
     training_state.pt     (optional, to resume) the raw weights, the optimizer and the
                           random-number states; drop it to ship the checkpoint
@@ -22,6 +24,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from engine.baselines import BASELINES, UniEgoMotionConfig
 from engine.versioned import read_versioned_json
 from engine.errors import CheckpointError, StatsFormatError
 from engine.model import MODELS, ModelConfig, ModelConfigError
@@ -32,7 +35,8 @@ WEIGHTS_NAME = "model.safetensors"
 CONFIG_NAME = "config.json"
 STATS_NAME = "stats.safetensors"
 TRAINING_STATE_NAME = "training_state.pt"
-MODEL_CLASSES: dict[str, type[nn.Module]] = {cls.__name__: cls for cls in MODELS.values()}
+ALL_MODELS: dict[str, type[nn.Module]] = {**MODELS, **BASELINES}  # by `egoprimo train --model` name
+MODEL_CLASSES: dict[str, type[nn.Module]] = {cls.__name__: cls for cls in ALL_MODELS.values()}
 SHIPPED_CHECKPOINT = "small"  # assets/checkpoints/<name>: what `generate` and the app load by default
 
 
@@ -43,7 +47,7 @@ class LoadedCheckpoint:
     path: Path
     model: nn.Module
     normalizer: Normalizer
-    model_config: ModelConfig
+    model_config: ModelConfig | UniEgoMotionConfig
     step: int
     train_config: dict = field(default_factory=dict)
     encoders: dict = field(default_factory=dict)  # e.g. {"text": "all-MiniLM-L6-v2@53aa...", "image": ...}
@@ -67,7 +71,7 @@ def save_checkpoint(
 ) -> Path:
     """Write a checkpoint folder (created if needed; files replaced atomically).
 
-    model: a TripleStreamDiT or SingleStreamConcatDiT (its `config` is saved);
+    model: one of MODEL_CLASSES (its `config` is saved);
     half: store the weights as float16 (for shipping; loading gives float32 back);
     training_state: anything torch.save takes (optimizer, raw weights, rng states) for resuming.
     """
@@ -120,7 +124,7 @@ def read_checkpoint_config(directory: str | os.PathLike[str]) -> dict:
         raise CheckpointError(path, "model_class",
                               f"'{config.get('model_class')}' is not a known model class ({sorted(MODEL_CLASSES)})")
     if not isinstance(config.get("model_config"), dict):
-        raise CheckpointError(path, "model_config", "missing or not an object of ModelConfig fields")
+        raise CheckpointError(path, "model_config", "missing or not an object of the model's config fields")
     return config
 
 
@@ -132,8 +136,9 @@ def load_checkpoint(directory: str | os.PathLike[str], device: str | torch.devic
     directory = Path(directory)
     config = read_checkpoint_config(directory)
     config_path = directory / CONFIG_NAME
+    config_class = getattr(MODEL_CLASSES[config["model_class"]], "config_class", ModelConfig)
     try:
-        model_config = ModelConfig.from_dict(config["model_config"])
+        model_config = config_class.from_dict(config["model_config"])
     except (ModelConfigError, TypeError) as exc:
         raise CheckpointError(config_path, "model_config", str(exc)) from None
 

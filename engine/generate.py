@@ -5,7 +5,9 @@
 masks of engine.tasks, the normalisation and the ego-frame times are the trainer's),
 samples eq. 1's flow from noise with Euler or Heun (visible frames held, optional
 classifier-free guidance on text and ego), denormalises, and maps the features back
-to SMPL motion in the world through the window's canonical frame.
+to SMPL motion in the world through the window's canonical frame. A model whose
+objective is "ddpm_x0" (the UniEgoMotion baseline) samples with the DDPM sampler
+instead (`ddpm`, `steps` respaced timesteps of its 1000, no guidance).
 
     task      needs from the clip               sees
     gen       nothing (no clip is fine)         the prompt, the clip's first 1 s of ego frames if given
@@ -30,13 +32,17 @@ from engine.checkpoint import LoadedCheckpoint
 from engine.data.clip import Clip, TextSegment, validate_clip
 from engine.data.dataset import Window, slice_clip, window_features
 from engine.data.resample import resample_clip
+from engine.ddpm import N_STEPS, sample_ddpm
 from engine.errors import EgoPriMoError
 from engine.flow import guided_velocity, sample_euler, sample_heun
 from engine.model import TEXT_DIM
 from engine.motion import features_to_motion
 from engine.tasks import GEN_EGO_SECONDS, MOTION_FPS, TASKS, forecast_frames
 
-SAMPLERS = {"euler": sample_euler, "heun": sample_heun}
+SAMPLERS = {"euler": sample_euler, "heun": sample_heun}  # flow matching: (velocity, x0, steps, mask, values)
+DDPM_SAMPLERS = {"ddpm": sample_ddpm}  # ddpm_x0: (x0_fn, x_T, steps, mask, values, generator)
+SAMPLERS_BY_OBJECTIVE = {"flow_matching": SAMPLERS, "ddpm_x0": DDPM_SAMPLERS}
+DEFAULT_SAMPLER = {"flow_matching": "euler", "ddpm_x0": "ddpm"}
 SOURCE = "egoprimo-generate"
 
 
@@ -54,7 +60,7 @@ def generate_motion(
     clip: Clip | None,
     task: str = "gen",
     steps: int = 50,
-    sampler: str = "euler",
+    sampler: str | None = None,
     seed: int = 0,
     duration_s: float = 8.0,
     guidance: float = 1.0,
@@ -64,13 +70,17 @@ def generate_motion(
 ) -> Clip:
     """Sample one motion of `duration_s` seconds (30 fps) for `task`; returns a canonical Clip.
 
-    prompt: what the person does (None or "": no text). clip: the conditioning clip
-    (see the module doc for what each task needs). guidance: CFG scale on text and
+    sampler: euler or heun for a flow-matching model, ddpm for a DDPM one (None: the
+    model's default, euler or ddpm). prompt: what the person does (None or "": no
+    text; UniEgoMotion ignores it). clip: the conditioning clip (see the module doc
+    for what each task needs). guidance: CFG scale on text and
     ego (1 = conditional model only). text_encoder / image_encoder: built on demand
     (all-MiniLM-L6-v2, EfficientNet-Lite0) unless given. timings: if a dict, filled
     with "conditions_s" and "sampling_s" (seconds)."""
     config = checkpoint.model_config
-    _check_request(task, steps, sampler, duration_s, guidance, config.t_max)
+    objective = getattr(type(checkpoint.model), "objective", "flow_matching")
+    sampler = DEFAULT_SAMPLER[objective] if sampler is None else sampler
+    _check_request(task, steps, sampler, duration_s, guidance, config.t_max, objective)
     n = min(config.t_max, max(1, int(round(duration_s * MOTION_FPS))))
     started = time.perf_counter()
 
@@ -113,14 +123,18 @@ def generate_motion(
                           image_visible=torch.zeros_like(cond.image_visible))
     conditions_s = time.perf_counter() - started
 
-    # flow from noise (tau = 0) to motion (tau = 1)
+    # flow from noise (tau = 0) to motion (tau = 1), or DDPM's reverse chain
     generator = torch.Generator().manual_seed(int(seed))
     x0 = torch.randn(batch.x1.shape, generator=generator).to(device)
     model = checkpoint.model
-    velocity = guided_velocity(lambda x, tau, c: model(x, tau, c), cond, uncond, float(guidance))
     started = time.perf_counter()
     with torch.no_grad():
-        x = SAMPLERS[sampler](velocity, x0, steps, cond.motion_visible, batch.x1)
+        if objective == "ddpm_x0":
+            x = DDPM_SAMPLERS[sampler](lambda x, t: model(x, t, cond), x0, steps, cond.motion_visible, batch.x1,
+                                       generator)
+        else:
+            velocity = guided_velocity(lambda x, tau, c: model(x, tau, c), cond, uncond, float(guidance))
+            x = SAMPLERS[sampler](velocity, x0, steps, cond.motion_visible, batch.x1)
     sampling_s = time.perf_counter() - started
     if timings is not None:
         timings.update(conditions_s=conditions_s, sampling_s=sampling_s)
@@ -146,13 +160,29 @@ _NEEDS = {
 }
 
 
-def _check_request(task, steps, sampler, duration_s, guidance, t_max) -> None:
+def _check_request(task, steps, sampler, duration_s, guidance, t_max, objective="flow_matching") -> None:
     if task not in TASKS:
         raise GenerateError(f"unknown task {task!r}; use one of {list(TASKS)}")
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise GenerateError(f"--steps must be an integer >= 1, got {steps!r} (50 is the paper's default)")
-    if sampler not in SAMPLERS:
-        raise GenerateError(f"unknown sampler {sampler!r}; use one of {sorted(SAMPLERS)}")
+    samplers = SAMPLERS_BY_OBJECTIVE[objective]
+    if sampler not in samplers:
+        known = sorted(name for table in SAMPLERS_BY_OBJECTIVE.values() for name in table)
+        if sampler not in known:
+            raise GenerateError(f"unknown sampler {sampler!r}; use one of {sorted(samplers)}")
+        kind = "a DDPM (x0-prediction)" if objective == "ddpm_x0" else "a flow-matching"
+        raise GenerateError(
+            f"--sampler {sampler} does not fit this checkpoint: it holds {kind} model; use --sampler "
+            f"{' or '.join(sorted(samplers))}")
+    if objective == "ddpm_x0":
+        if steps > N_STEPS:
+            raise GenerateError(
+                f"--steps {steps} is more than the DDPM schedule's {N_STEPS} timesteps; use 1..{N_STEPS} "
+                f"(50, the default, respaces the schedule; {N_STEPS} is the full one)")
+        if guidance != 1.0:
+            raise GenerateError(
+                f"--guidance {guidance!r}: this DDPM baseline samples without classifier-free guidance (as "
+                f"UniEgoMotion does); leave --guidance at 1")
     max_s = t_max / MOTION_FPS
     if not (isinstance(duration_s, (int, float, np.floating)) and np.isfinite(duration_s)) or not 0 < duration_s <= max_s + 1e-9:
         raise GenerateError(

@@ -591,6 +591,11 @@ def _initialize(model: nn.Module) -> None:
 class TripleStreamDiT(nn.Module):
     """v_theta(x_tau, tau, y): (B, T, F) noisy motion, (B,) flow time, Conditions -> (B, T, F) velocity."""
 
+    objective = "flow_matching"  # engine.flow: eq. 1, sampled by Euler or Heun
+    config_class = ModelConfig
+    presets = PRESETS
+    ego_windows_only = False  # trains on every window of the mixture (text-only ones too)
+
     def __init__(self, config: ModelConfig):
         super().__init__()
         self.config = config
@@ -618,6 +623,11 @@ class SingleStreamConcatDiT(nn.Module):
     """The ablation: the same embedders, every token concatenated from the input and
     processed by n_triple_blocks + n_single_blocks single-stream blocks (the same depth)."""
 
+    objective = "flow_matching"
+    config_class = ModelConfig
+    presets = PRESETS
+    ego_windows_only = False
+
     def __init__(self, config: ModelConfig):
         super().__init__()
         self.config = config
@@ -638,10 +648,11 @@ class SingleStreamConcatDiT(nn.Module):
         return self.final_layer(x[:, : tok.motion.shape[1]], tok.vec)  # (B, T, F)
 
 
+# the networks of this file by the name `egoprimo train --model` takes; engine.checkpoint adds engine.baselines
 MODELS: dict[str, type[nn.Module]] = {"triple": TripleStreamDiT, "single_concat": SingleStreamConcatDiT}
 
 
-def parameter_count(config: ModelConfig, model_cls: type[nn.Module] = TripleStreamDiT) -> int:
+def parameter_count(config, model_cls: type[nn.Module] = TripleStreamDiT) -> int:
     """Number of parameters of model_cls(config), counted on the meta device (nothing allocated)."""
     with torch.device("meta"):
         model = model_cls(config)

@@ -5,6 +5,12 @@ x_tau = hold_visible(interpolate(x0, x1, tau), motion_visible, x1) (exactly what
 samplers feed the network), loss = flow_matching_loss, AdamW with gradient clipping,
 then the EMA update. bf16 autocast on CUDA only.
 
+The model class's `objective` picks the loss: "flow_matching" (the DiTs) as above,
+"ddpm_x0" (the UniEgoMotion baseline, engine.ddpm) with the same draws read as
+DDPM ones: x0 is the noise eps, t = floor(1000 tau) an integer timestep uniform in
+[0, 1000), x_t = hold_visible(q_sample(x1, t, eps), motion_visible, x1) and the loss
+ddpm_x0_loss (eq. 1's form on the predicted clean motion).
+
 A run folder holds:
 
     checkpoint/      the latest checkpoint (engine.checkpoint): EMA weights, stats,
@@ -34,13 +40,15 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from engine.baselines import UniEgoMotionConfig
 from engine.batching import Batch, DataSource, TrainingData
 from engine.checkpoint import (
     CONFIG_NAME, MODEL_CLASSES, load_checkpoint, load_training_state, save_checkpoint,
 )
+from engine.ddpm import N_STEPS, ddpm_x0_loss, q_sample
 from engine.errors import CheckpointError, EgoPriMoError
 from engine.flow import flow_matching_loss, hold_visible, interpolate
-from engine.model import PRESETS, ModelConfig
+from engine.model import ModelConfig
 from engine.motion import Normalizer
 
 CHECKPOINT_DIR = "checkpoint"
@@ -56,7 +64,14 @@ class TrainConfigError(EgoPriMoError, ValueError):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything a training run depends on; saved as JSON beside each checkpoint."""
+    """Everything a training run depends on; saved as JSON beside each checkpoint.
+
+    preset names a size in the model class's own table (`presets`: engine.model.PRESETS
+    for the DiTs, UNIEGOMOTION_PRESETS for UniEgoMotion). ego_windows_only: draw only
+    windows that have ego frames (datasets without any leave the mixture, the others
+    keep their weights); None follows the model class (`ego_windows_only`: True for
+    UniEgoMotion, which the paper retrains on the egocentric clips only, False for
+    the DiTs). The normalisation statistics then come from those windows too."""
 
     data: tuple[DataSource, ...]
     preset: str = "small"
@@ -76,17 +91,30 @@ class TrainConfig:
     log_every: int = 10
     ckpt_every: int = 1000
     cache_dir: str | None = None  # feature cache; None: engine.encoders.default_cache_dir()
-    model: ModelConfig | None = None  # an explicit network size instead of the preset's
+    model: ModelConfig | UniEgoMotionConfig | None = None  # an explicit network size instead of the preset's
+    ego_windows_only: bool | None = None  # None: the model class's rule (see above)
 
     @property
-    def model_config(self) -> ModelConfig:
-        return self.model if self.model is not None else PRESETS[self.preset]
+    def model_config(self) -> ModelConfig | UniEgoMotionConfig:
+        return self.model if self.model is not None else MODEL_CLASSES[self.model_class].presets[self.preset]
+
+    @property
+    def draws_ego_windows_only(self) -> bool:
+        if self.ego_windows_only is not None:
+            return self.ego_windows_only
+        return bool(getattr(MODEL_CLASSES[self.model_class], "ego_windows_only", False))
 
     def __post_init__(self) -> None:
-        if self.preset not in PRESETS:
-            raise TrainConfigError(f"unknown preset {self.preset!r}; the presets are {sorted(PRESETS)}")
         if self.model_class not in MODEL_CLASSES:
             raise TrainConfigError(f"unknown model class {self.model_class!r}; known: {sorted(MODEL_CLASSES)}")
+        model_cls = MODEL_CLASSES[self.model_class]
+        if self.preset not in model_cls.presets:
+            raise TrainConfigError(
+                f"unknown preset {self.preset!r} of {self.model_class}; the presets are {sorted(model_cls.presets)}")
+        if self.model is not None and not isinstance(self.model, model_cls.config_class):
+            raise TrainConfigError(
+                f"TrainConfig.model is a {type(self.model).__name__}, but {self.model_class} is sized by a "
+                f"{model_cls.config_class.__name__}")
         for name in ("steps", "batch_size", "log_every", "ckpt_every"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise TrainConfigError(f"TrainConfig.{name} must be an int >= 1, got {getattr(self, name)!r}")
@@ -166,17 +194,29 @@ def draw_noise(generator: torch.Generator, global_batch: int, frames: int, featu
     return x0[rank::world_size], tau[rank::world_size]
 
 
+def objective(model: nn.Module) -> str:
+    """The training objective of a model (or of the one a DDP wrapper holds)."""
+    return getattr(type(getattr(model, "module", model)), "objective", "flow_matching")
+
+
 def training_loss(model: nn.Module, batch: Batch, x0: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-    """Eq. 1 on one batch: x_tau = hold_visible(interpolate(x0, x1, tau), motion_visible, x1)."""
+    """Eq. 1 on one batch: x_tau = hold_visible(interpolate(x0, x1, tau), motion_visible, x1);
+    for a "ddpm_x0" model the DDPM loss on the same draws (see the module doc)."""
     x1 = batch.x1
     x0, tau = x0.to(x1.device), tau.to(x1.device)
+    if objective(model) == "ddpm_x0":
+        t = (tau * N_STEPS).long().clamp(max=N_STEPS - 1)  # (B,) uniform in [0, 1000)
+        x_t = hold_visible(q_sample(x1, t, x0), batch.cond.motion_visible, x1)
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=x1.device.type == "cuda"):
+            x1_hat = model(x_t, t, batch.cond)
+        return ddpm_x0_loss(x1_hat.float(), x1, batch.predict_mask, batch.padding_mask)
     x_tau = hold_visible(interpolate(x0, x1, tau), batch.cond.motion_visible, x1)
     with torch.autocast("cuda", dtype=torch.bfloat16, enabled=x1.device.type == "cuda"):
         v = model(x_tau, tau, batch.cond)
     return flow_matching_loss(v.float(), x0, x1, batch.predict_mask, batch.padding_mask)
 
 
-def plot_losses(log_path: Path, plot_path: Path) -> Path:
+def plot_losses(log_path: Path, plot_path: Path, ylabel: str = "flow-matching loss (eq. 1)") -> Path:
     """loss.csv -> loss.png (log scale)."""
     import matplotlib
 
@@ -189,7 +229,7 @@ def plot_losses(log_path: Path, plot_path: Path) -> Path:
     ax.plot([int(r["step"]) for r in rows], [float(r["loss"]) for r in rows])
     ax.set_yscale("log")
     ax.set_xlabel("step")
-    ax.set_ylabel("flow-matching loss (eq. 1)")
+    ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(plot_path)
@@ -253,9 +293,14 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
         optimizer.load_state_dict(state["optimizer"])
         rng.bit_generator.state = state["numpy_rng"]
         generator.set_state(state["torch_rng"])
+        if "torch_global_rng" in state:  # dropout's draws (UniEgoMotion); absent in older checkpoints
+            torch.set_rng_state(state["torch_global_rng"])
+        if "cuda_rng" in state and device.type == "cuda":
+            torch.cuda.set_rng_state(state["cuda_rng"], device)
         step, normalizer = int(state["step"]), loaded.normalizer
+    ego_only = config.draws_ego_windows_only
     if normalizer is None:
-        normalizer = data.normalizer()
+        normalizer = data.normalizer(ego_windows_only=ego_only)
 
     net: nn.Module = model
     if dist_info.world_size > 1:
@@ -283,7 +328,9 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
         save_checkpoint(
             ckpt_dir, ema, normalizer, step=step, train_config=config.to_dict(), encoders=data.encoders,
             training_state={"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step,
-                            "numpy_rng": rng.bit_generator.state, "torch_rng": generator.get_state()},
+                            "numpy_rng": rng.bit_generator.state, "torch_rng": generator.get_state(),
+                            "torch_global_rng": torch.get_rng_state(),
+                            **({"cuda_rng": torch.cuda.get_rng_state(device)} if device.type == "cuda" else {})},
         )
 
     losses: list[float] = []
@@ -294,7 +341,8 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
     model.train()
     while step < config.steps:
         batch = data.sample_batch(rng, config.batch_size, normalizer, model_config, config.text_dropout,
-                                  config.ego_dropout, dist_info.rank, dist_info.world_size).to(device)
+                                  config.ego_dropout, dist_info.rank, dist_info.world_size,
+                                  ego_windows_only=ego_only).to(device)
         x0, tau = draw_noise(generator, config.batch_size, model_config.t_max, model_config.motion_dim,
                              dist_info.rank, dist_info.world_size)
         loss = training_loss(net, batch, x0, tau)
@@ -324,7 +372,8 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
     bar.close()
     write_checkpoint()
     if dist_info.is_main:
-        plot_losses(log_path, plot_path)
+        plot_losses(log_path, plot_path, "DDPM x0 loss" if objective(model) == "ddpm_x0" else
+                    "flow-matching loss (eq. 1)")
     return TrainResult(out_dir, ckpt_dir, log_path, plot_path, step, losses[-1] if losses else float("nan"),
                        samples_per_s, losses)
 

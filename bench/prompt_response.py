@@ -5,7 +5,7 @@
 For each prompt and seed, generation (no clip) of 8 s; prints the median over seeds of:
 forward_m (pelvis displacement along the initial heading), yaw_deg (heading change),
 pelvis_drop_m / pelvis_rise_m (below / above the first frame's pelvis height),
-rwrist_over_head_s / lwrist_over_head_s (time a wrist is above the head joint),
+rwrist_raised_s / lwrist_raised_s (time a wrist is above its shoulder),
 foot_lift_m (highest ankle lift above its lowest point, either foot).
 The descriptors are engine.metrics.motion_descriptors.
 """

@@ -557,12 +557,12 @@ def motion_descriptors(joints, fps: float = FPS) -> dict[str, float]:
       yaw_deg              heading change from the first to the last frame, degrees, left positive
       pelvis_drop_m        first frame's pelvis height minus its lowest, m (squats, sitting, bending)
       pelvis_rise_m        highest pelvis height minus the first frame's, m (jumps)
-      rwrist_over_head_s   time the right wrist is above the head joint, s (waves, raised hands)
-      lwrist_over_head_s   the same for the left wrist, s
+      rwrist_raised_s      time the right wrist is above the right shoulder, s (waves, raised hands)
+      lwrist_raised_s      the same for the left wrist and shoulder, s
       foot_lift_m          the higher of the two ankles' rise above their lowest point, m (kicks, steps)
     """
     j = _joints(joints, "motion_descriptors", min_frames=2)
-    pelvis, head = j[:, 0], j[:, 15]
+    pelvis = j[:, 0]
 
     def heading(t: int) -> float:
         across = j[t, 1] - j[t, 2]  # right hip -> left hip: points to the body's left
@@ -577,7 +577,7 @@ def motion_descriptors(joints, fps: float = FPS) -> dict[str, float]:
         "yaw_deg": float(yaw),
         "pelvis_drop_m": float(pelvis[0, 2] - pelvis[:, 2].min()),
         "pelvis_rise_m": float(pelvis[:, 2].max() - pelvis[0, 2]),
-        "rwrist_over_head_s": float((j[:, 21, 2] > head[:, 2]).sum() / fps),
-        "lwrist_over_head_s": float((j[:, 20, 2] > head[:, 2]).sum() / fps),
+        "rwrist_raised_s": float((j[:, 21, 2] > j[:, 17, 2]).sum() / fps),
+        "lwrist_raised_s": float((j[:, 20, 2] > j[:, 16, 2]).sum() / fps),
         "foot_lift_m": float((ankles.max(axis=0) - ankles.min(axis=0)).max()),
     }

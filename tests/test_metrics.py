@@ -319,4 +319,4 @@ def test_motion_descriptors_of_a_body_walking_turning_and_raising_its_right_hand
     raised = pose.copy()
     raised[30:, 17] = [0, 0, -1.5]  # right shoulder (SMPL frame: the arm along -x): up over the head
     d = motion_descriptors(sk.joints_from_pose(raised, trans))
-    assert d["rwrist_over_head_s"] == pytest.approx(1.0, abs=0.05) and d["lwrist_over_head_s"] == 0
+    assert d["rwrist_raised_s"] == pytest.approx(1.0, abs=0.05) and d["lwrist_raised_s"] == 0

@@ -1,0 +1,71 @@
+"""The checkpoint shipped in assets/checkpoints/small: what it is, and that it follows its prompt.
+
+The prompt checks use engine.metrics.motion_descriptors on generated motion (10 Euler
+steps, two seeds, the median): a walk goes forward, a squat lowers the pelvis, a jump
+lifts it, a wave raises the right hand over the head; standing still does none of it.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
+from engine.encoders import TextEncoder
+from engine.generate import generate_motion
+from engine.metrics import motion_descriptors
+from engine.model import PRESETS
+from engine.skeleton import joints_from_pose
+
+MAX_BYTES = 50 * 1024**2
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return load_checkpoint(shipped_checkpoint_dir())
+
+
+@pytest.fixture(scope="module")
+def describe(shipped):
+    text = TextEncoder()
+    memo = {}
+
+    def describe(prompt: str) -> dict[str, float]:
+        if prompt not in memo:
+            rows = []
+            for seed in (0, 1):
+                clip = generate_motion(shipped, prompt, None, steps=10, seed=seed, text_encoder=text)
+                rows.append(motion_descriptors(joints_from_pose(clip.pose_aa, clip.trans), clip.fps))
+            memo[prompt] = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+        return memo[prompt]
+
+    return describe
+
+
+def test_the_shipped_checkpoint_is_small_half_precision_and_documented(shipped):
+    folder = shipped_checkpoint_dir()
+    assert sum(p.stat().st_size for p in folder.iterdir()) < MAX_BYTES
+    assert shipped.dtype == "float16" and not shipped.has_training_state
+    assert shipped.model_config == PRESETS["small"] and type(shipped.model).__name__ == "TripleStreamDiT"
+    assert shipped.step >= 1000
+    card = (folder / "MODEL_CARD.md").read_text()
+    for heading in ("## Training", "## Intended use", "## Limits", "## Licence"):
+        assert heading in card
+    config = json.loads((folder / "config.json").read_text())
+    assert config["train_config"]["preset"] == "small"
+
+
+def test_it_walks_forward_when_asked_and_stands_when_asked(describe):
+    walk, stand = describe("walk forward"), describe("stand still")
+    assert walk["forward_m"] > 1.0 and abs(stand["forward_m"]) < 0.5, (walk, stand)
+    assert describe("walk backward")["forward_m"] < -0.5
+
+
+def test_it_squats_and_jumps(describe):
+    assert describe("squat down")["pelvis_drop_m"] > describe("stand still")["pelvis_drop_m"] + 0.2
+    assert describe("jump")["pelvis_rise_m"] > describe("stand still")["pelvis_rise_m"] + 0.1
+
+
+def test_it_waves_with_the_hand_it_is_told(describe):
+    wave = describe("wave with your right hand")
+    assert wave["rwrist_raised_s"] > 0.5 and describe("stand still")["rwrist_raised_s"] < 0.2, wave

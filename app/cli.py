@@ -15,7 +15,6 @@ EXIT_BAD_INPUT = 1
 
 NOT_BUILT: dict[str, str] = {
     "run": "the streaming engine, REPL and simulation (issue 8; Zenoh and the browser view: issue 9)",
-    "eval": "the evaluation and the paper's tables (issue 5)",
     "robot retarget": "SMPL -> G1 retargeting with placo (issue 6)",
     "robot play": "kinematic playback of the retargeted G1 (issue 6)",
     "robot track": "whole-body QP control of the simulated G1 (issue 7)",
@@ -162,12 +161,32 @@ def build_parser() -> argparse.ArgumentParser:
     tev.add_argument("--threads", type=int, help="torch CPU threads")
     tev.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
-    ev = _add(sub, "eval", help="metrics and the paper's tables for a checkpoint")
-    ev.add_argument("--checkpoint", type=Path, required=True, help="generator checkpoint")
-    ev.add_argument("--data", type=Path, required=True, help="dataset folder (its test split is used)")
+    ev = _add(sub, "eval", help="metrics and the paper's tables for a checkpoint", description=(
+        "Run reconstruction, generation and forecasting with a checkpoint (and --compare ones) on a\n"
+        "dataset split and measure them: MPJPE, PA-MPJPE, foot sliding, air ratio, penetration,\n"
+        "M-FID / SemSim / R-precision / diversity (with an evaluator), object-directed accuracy and\n"
+        "head consistency, with 95 % bootstrap intervals and per-skill breakdowns.\n"
+        "Writes OUT/report.md (the paper's tables 1-3), OUT/results.json, OUT/plots/, OUT/filmstrips/."),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    ev.add_argument("--checkpoint", type=Path,
+                    help="our checkpoint, named EgoPriMo in the tables (default: the shipped one)")
+    ev.add_argument("--compare", action="append", default=[], metavar="NAME=CKPT",
+                    help="another checkpoint to evaluate under NAME (repeatable): baselines and ablations, e.g. "
+                         "UniEgoMotion=runs/uem/checkpoint; a DDPM model samples with its DDPM sampler")
+    ev.add_argument("--data", type=Path, required=True, help="dataset folder with a manifest.json")
+    ev.add_argument("--split", default="test", help="split to evaluate on (default test, the held-out family)")
     ev.add_argument("--tasks", default="recon,gen,forecast", help="comma-separated tasks (default all three)")
-    ev.add_argument("--out", type=Path, required=True, help="report folder (report.md, plots)")
-    ev.add_argument("--quick", action="store_true", help="a small subset (a smoke run)")
+    ev.add_argument("--steps", type=int, default=50,
+                    help="sampling steps (default 50: the paper's Euler steps; DDPM models: 50 respaced)")
+    ev.add_argument("--samples", type=int, help="at most this many clips of the split (default all)")
+    ev.add_argument("--seeds", type=int, default=1, help="samples per clip and task, seeds 0..K-1 (default 1)")
+    ev.add_argument("--evaluator", type=Path,
+                    help="text-motion evaluator folder (default: the shipped assets/evaluator; without one M-FID, "
+                         "SemSim and R-precision are n/a)")
+    ev.add_argument("--out", type=Path, required=True, help="report folder (report.md, results.json, plots)")
+    ev.add_argument("--quick", action="store_true",
+                    help="a CI-sized run: at most 4 clips and 10 sampling steps")
+    ev.add_argument("--threads", type=int, help="torch CPU threads")
 
     robot = _add(sub, "robot", help="retarget to, play on and control the Unitree G1")
     robot_sub = robot.add_subparsers(dest="robot_command", metavar="ROBOT_COMMAND", required=True)
@@ -253,6 +272,12 @@ def main(argv: list[str] | None = None) -> int:
 
             return train_evaluator_command(args.data, args.out, args.steps, args.batch_size, args.lr, args.preset,
                                            args.threads, args.seed)
+        if name == "eval":
+            from app.eval_command import eval_command
+
+            return eval_command(args.checkpoint, args.data, args.tasks, args.out, args.quick, args.compare,
+                                args.split, args.steps, args.samples, args.seeds, args.evaluator, args.threads,
+                                argv=list(sys.argv[1:] if argv is None else argv))
         if name == "bench":
             from app.bench import run_benchmarks
 

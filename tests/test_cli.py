@@ -28,7 +28,6 @@ def test_python_dash_m_works():
 
 @pytest.mark.parametrize("argv", [
     [], ["run", "--headless"],
-    ["eval", "--checkpoint", "c", "--data", "d", "--out", "o"],
     ["robot", "retarget", "m.npz", "--out", "r.csv"], ["robot", "play", "r.csv"], ["robot", "track", "m.npz"],
     ["replay", "s.mcap"], ["export", "s.mcap"],
 ])

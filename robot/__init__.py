@@ -1,2 +1,12 @@
 """The Unitree G1: MuJoCo model and simulation, SMPL -> G1 retargeting (placo kinematics
-QP) and whole-body QP control (placo dynamics). Not built yet: issues 6 and 7."""
+QP) and whole-body QP control (placo dynamics).
+
+- `robot.g1`: the 29-DoF G1 built at run time from the URDF and meshes of the PyPI
+  package `example-robot-data`, in an engine.scene world (free base, torque motors at
+  the URDF's effort limits, foot boxes, `head_cam` and `d435` cameras, a 2 ms step,
+  the `stand` keyframe); joint names, limits and MuJoCo index helpers.
+- `robot.sim`: the `Robot` interface (observe / act / reset) and `SimulatedG1`, its
+  MuJoCo implementation (real-time pacing, head-camera rendering, PD helper with
+  Unitree's gains).
+
+Retargeting and whole-body control are not built yet (issues 6 and 7)."""

@@ -68,13 +68,15 @@ def guided_velocity(velocity_fn: Callable, cond, uncond, scale: float) -> Veloci
     """Classifier-free guidance: v = v(x, tau, uncond) + scale (v(x, tau, cond) - v(x, tau, uncond)).
 
     velocity_fn(x, tau, conditions) -> v. scale = 1 is the conditional model alone
-    (the unconditional branch is then skipped); scale = 0 the unconditional one."""
+    (the unconditional branch is then skipped); scale = 0 the unconditional one.
+    Both branches run as one batch of 2B (cond, then uncond: `Conditions.cat`)."""
     if scale == 1.0:
         return lambda x, tau: velocity_fn(x, tau, cond)
+    both = type(cond).cat([cond, uncond])
 
     def guided(x: Tensor, tau: Tensor) -> Tensor:
-        v_uncond = velocity_fn(x, tau, uncond)
-        return v_uncond + scale * (velocity_fn(x, tau, cond) - v_uncond)
+        v_cond, v_uncond = velocity_fn(torch.cat([x, x]), torch.cat([tau, tau]), both).chunk(2)  # (B, T, F) each
+        return v_uncond + scale * (v_cond - v_uncond)
 
     return guided
 

@@ -216,6 +216,15 @@ class Conditions:
         """A copy with some fields changed."""
         return dataclass_replace(self, **changes)
 
+    @staticmethod
+    def cat(parts: list[Conditions]) -> Conditions:
+        """Conditions of equal shapes stacked along the batch: (B1 + B2 + ..., ...)."""
+        fields = {}
+        for name in Conditions.__dataclass_fields__:
+            values = [getattr(p, name) for p in parts]
+            fields[name] = None if any(v is None for v in values) else torch.cat(values, dim=0)
+        return Conditions(**fields)
+
     def check(self, config: ModelConfig, x_tau: Tensor) -> None:
         """Raise ConditionsError naming the first field whose shape does not fit."""
         B, T, Fm = x_tau.shape

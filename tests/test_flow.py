@@ -92,13 +92,30 @@ def test_heun_converges_faster_than_euler_on_a_curved_field():
     assert error(sample_heun, 8) / error(sample_heun, 16) == pytest.approx(4, rel=0.1)
 
 
-def test_guided_velocity_extrapolates_from_unconditional():
-    fn = lambda x, tau, c: x * 0 + c  # noqa: E731
-    x, tau = torch.zeros(1, 2, 3), torch.zeros(1)
-    assert torch.equal(guided_velocity(fn, 3.0, 1.0, scale=2.5)(x, tau), torch.full((1, 2, 3), 1 + 2.5 * 2))
+def test_guided_velocity_extrapolates_from_unconditional_in_one_batch():
+    config = PRESETS["tiny"]
+    torch.manual_seed(0)
+    model = TripleStreamDiT(config).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    uncond = Conditions.hidden(config, 2, n_valid=120, n_images=8, text_len=3)
+    cond = uncond.replace(text_visible=torch.ones(2, dtype=torch.bool), text_pooled=torch.randn(2, 384))
+    x, tau = torch.randn(2, 240, 205), torch.tensor([0.2, 0.7])
     calls = []
-    guided_velocity(lambda x, tau, c: calls.append(c) or x, "cond", "uncond", scale=1.0)(x, tau)
-    assert calls == ["cond"]  # scale 1 skips the unconditional branch
+
+    def counted(x, tau, c):
+        calls.append(x.shape[0])
+        return model(x, tau, c)
+
+    with torch.no_grad():
+        v_c, v_u = model(x, tau, cond), model(x, tau, uncond)
+        guided = guided_velocity(counted, cond, uncond, scale=2.5)(x, tau)
+        torch.testing.assert_close(guided, v_u + 2.5 * (v_c - v_u), atol=1e-5, rtol=1e-5)
+        assert calls == [4]  # both branches in one batch of 2B
+        calls.clear()
+        torch.testing.assert_close(guided_velocity(counted, cond, uncond, scale=1.0)(x, tau), v_c)
+    assert calls == [2]  # scale 1 skips the unconditional branch
     with pytest.raises(ValueError, match=r"steps >= 1, got 0"):
         sample_euler(lambda x, tau: x, x, 0)
 

@@ -9,4 +9,9 @@ QP) and whole-body QP control (placo dynamics).
   MuJoCo implementation (real-time pacing, head-camera rendering, PD helper with
   Unitree's gains).
 
-Retargeting and whole-body control are not built yet (issues 6 and 7)."""
+- `robot.retarget`: SMPL joints -> G1 with placo's kinematics QP (named tasks whose
+  weights sit in `RetargetConfig`; stance feet pinned on the floor; CoM over the
+  support polygon; online `step` and offline `retarget_clip` from the same code).
+- `robot.robot_csv`: `RobotMotion` and its 36-column CSV (+ npz) file.
+
+Whole-body control is not built yet (issue 7)."""

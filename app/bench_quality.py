@@ -1,12 +1,14 @@
 """Quality against sampler steps: the shipped checkpoint on held-out synthetic clips.
 
-For each sampler setting (Euler at 50 / 10 / 8 / 4 steps, Heun at 4 / 3 / 2), on clips of
+For each sampler setting (Euler at 50 / 10 / 8 / 4 steps, Heun at 4 / 3 / 2, Euler at
+50 / 8 / 5 / 4 steps with classifier-free guidance 2.5, and the interactive defaults), on clips of
 the synthetic world's held-out family (test split, all streams):
 
   recon_mpjpe_mm      reconstruction (head poses + ego frames + text given) against the
                       clip's true body: global MPJPE over the 22 body joints, mm
   gen_drift_mm        generation from the clip's narration, against the 50-step Euler
-                      sample from the same noise: how far fewer steps move the result, mm
+                      sample of the same guidance from the same noise: how far fewer steps
+                      move the result, mm
   sampling_ms         the median time of one 8 s sample (sampling only), ms
 
 Numbers depend on the checkpoint; the clips are deterministic (seed 0 of the world).
@@ -18,9 +20,14 @@ import statistics
 
 import numpy as np
 
-SETTINGS: tuple[tuple[str, int], ...] = (
-    ("euler", 50), ("euler", 10), ("euler", 8), ("euler", 4), ("heun", 4), ("heun", 3), ("heun", 2),
-)
+from engine.generate import EVALUATION_SAMPLER, INTERACTIVE_SAMPLER, SamplerSetting
+
+SETTINGS: tuple[SamplerSetting, ...] = tuple(dict.fromkeys((
+    EVALUATION_SAMPLER, SamplerSetting("euler", 10), SamplerSetting("euler", 8), SamplerSetting("euler", 4),
+    SamplerSetting("heun", 4), SamplerSetting("heun", 3), SamplerSetting("heun", 2),
+    SamplerSetting("euler", 50, 2.5), SamplerSetting("euler", 8, 2.5), SamplerSetting("euler", 5, 2.5),
+    SamplerSetting("euler", 4, 2.5), *INTERACTIVE_SAMPLER.values(),
+)))  # every guidance scale has its 50-step Euler setting: the reference of gen_drift_mm
 WORLD_SEED = 0
 
 
@@ -58,23 +65,28 @@ def bench_quality(n_clips: int, checkpoint=None, settings=SETTINGS) -> dict[str,
     for i, clip in enumerate(heldout_clips(n_clips)):
         prompt = clip.texts[0].text if clip.texts else None
         truth = _joints(clip)
-        reference = None
+        reference: dict[float, np.ndarray] = {}
         for setting in settings:
-            sampler, steps = setting
+            sampler, steps, guidance = setting.sampler, setting.steps, setting.guidance
             timings: dict = {}
             out = generate_motion(loaded, prompt, clip, task="recon", steps=steps, sampler=sampler, seed=i,
-                                  text_encoder=text_encoder, image_encoder=image_encoder, timings=timings)
+                                  guidance=guidance, text_encoder=text_encoder, image_encoder=image_encoder,
+                                  timings=timings)
             joints = _joints(out)
             recon[setting].append(1e3 * mpjpe_m(joints, truth[: len(joints)]))
             times[setting].append(1e3 * timings["sampling_s"])
             gen = _joints(generate_motion(loaded, prompt, None, task="gen", steps=steps, sampler=sampler, seed=i,
-                                          text_encoder=text_encoder))
-            if reference is None:
-                reference = gen  # the first setting (Euler 50) is the reference
-            drift[setting].append(1e3 * mpjpe_m(gen, reference))
+                                          guidance=guidance, text_encoder=text_encoder))
+            if setting.sampler == "euler" and setting.steps == 50:
+                reference[setting.guidance] = gen
+            drift[setting].append(1e3 * mpjpe_m(gen, reference[setting.guidance]))
     results: dict[str, float] = {"quality_checkpoint_step": float(loaded.step), "quality_clips": float(n_clips)}
     for setting in settings:
-        name = f"{setting[0]}{setting[1]}"
+        name = f"{setting.sampler}{setting.steps}" + (f"_cfg{setting.guidance:g}" if setting.guidance != 1 else "")
+        for task, interactive in INTERACTIVE_SAMPLER.items():
+            if setting == interactive:
+                name = f"interactive_{task}_{name}"
+                break
         results[f"{name}_recon_mpjpe_mm"] = float(np.mean(recon[setting]))
         results[f"{name}_gen_drift_mm"] = float(np.mean(drift[setting]))
         results[f"{name}_sampling_ms"] = float(statistics.median(times[setting]))

@@ -64,8 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--sampler", choices=("euler", "heun", "ddpm"),
                      help="flow models: euler (default, one model call a step) or heun (second order, two calls a "
                           "step); DDPM models (uniegomotion): ddpm (default)")
-    gen.add_argument("--guidance", type=float, default=1.0,
-                     help="classifier-free guidance scale on text and ego (default 1.0: no guidance)")
+    gen.add_argument("--guidance", type=float,
+                     help="classifier-free guidance scale on text and ego (default 2.5 for gen and forecast, "
+                          "1 = none for recon and for DDPM models)")
+    gen.add_argument("--fast", action="store_true",
+                     help="the interactive sampler the app uses instead of --sampler/--steps/--guidance: "
+                          "Euler 5 steps with guidance 2.5 (gen, forecast), Euler 8 (recon); under 300 ms for 8 s "
+                          "on 2 cores")
     gen.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     gen.add_argument("--out", type=Path, required=True, help="motion clip to write (.npz)")
     gen.add_argument("--bvh", type=Path, help="also write a BVH")
@@ -260,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
 
             return generate_command(args.prompt, args.checkpoint, args.out, args.clip, args.task, args.steps,
                                     args.sampler, args.seed, args.duration, args.guidance, args.bvh, args.video,
-                                    args.device, args.threads)
+                                    args.device, args.threads, fast=args.fast)
         if name == "train":
             from app.train_command import train_command
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -43,6 +44,33 @@ SAMPLERS = {"euler": sample_euler, "heun": sample_heun}  # flow matching: (veloc
 DDPM_SAMPLERS = {"ddpm": sample_ddpm}  # ddpm_x0: (x0_fn, x_T, steps, mask, values, generator)
 SAMPLERS_BY_OBJECTIVE = {"flow_matching": SAMPLERS, "ddpm_x0": DDPM_SAMPLERS}
 DEFAULT_SAMPLER = {"flow_matching": "euler", "ddpm_x0": "ddpm"}
+
+
+@dataclass(frozen=True)
+class SamplerSetting:
+    """How to sample: the sampler, its steps and the classifier-free guidance scale."""
+
+    sampler: str
+    steps: int
+    guidance: float = 1.0
+
+    def __str__(self) -> str:
+        return f"{self.sampler} {self.steps} steps, guidance {self.guidance:g}"
+
+
+EVALUATION_SAMPLER = SamplerSetting("euler", 50)  # the paper's, and every table's
+# Classifier-free guidance by task when none is asked for: 2.5 makes generation and
+# forecasting follow the prompt far better (`bench/prompt_response.py`), while
+# reconstruction, held by the head cue, is more accurate without it (`egoprimo bench`).
+DEFAULT_GUIDANCE = {"gen": 2.5, "forecast": 2.5, "recon": 1.0}
+# The interactive defaults (the app, `generate --fast`): 8 s of motion in under 300 ms on
+# 2 cores. Measured against 50 Euler steps by `egoprimo bench` (quality vs steps); the
+# numbers are in the shipped model card. Heun loses to Euler at equal model calls here.
+INTERACTIVE_SAMPLER = {
+    "gen": SamplerSetting("euler", 5, 2.5),  # 10 model calls as 5 batches of 2
+    "forecast": SamplerSetting("euler", 5, 2.5),
+    "recon": SamplerSetting("euler", 8, 1.0),
+}
 SOURCE = "egoprimo-generate"
 
 

@@ -144,7 +144,7 @@ def test_cli_writes_npz_bvh_and_mp4(setup, tmp_path, capsys):
     printed = capsys.readouterr().out
     for path in (out, bvh, video):
         assert path.is_file() and path.stat().st_size > 0 and str(path) in printed
-    assert "steps in" in printed
+    assert "heun steps (guidance 1.5) in" in printed
     assert read_clip(out).n_frames == 90
     assert main(["generate", "--prompt", "x", "--checkpoint", str(checkpoint), "--task", "recon", "--out",
                  str(tmp_path / "n.npz")]) == 1

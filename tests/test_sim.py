@@ -94,7 +94,7 @@ def test_pd_torques(fresh):
     "plain PD with Unitree's gains cannot hold the G1: the ankle pitch stiffness 2 x 40 N m/rad is below "
     "m g h ~ 200 N m/rad (33 kg, CoM 0.64 m above the ankles), so the stance is an unstable inverted "
     "pendulum; measured: the pelvis drops 5 cm after ~0.85 s from the stand keyframe (~1.4 s with the CoM "
-    "placed over the ankles). Balance is the controller's job (issue 6, placo dynamics QP)."))
+    "placed over the ankles). Balance is the controller's job (issue 7, placo dynamics QP)."))
 def test_pd_to_the_stand_pose_stays_upright_for_2_s(fresh):
     z0 = fresh.observe().base_pos_m[2]
     for _ in range(1000):

@@ -15,7 +15,6 @@ EXIT_BAD_INPUT = 1
 
 NOT_BUILT: dict[str, str] = {
     "run": "the streaming engine, REPL and simulation (issue 8; Zenoh and the browser view: issue 9)",
-    "robot retarget": "SMPL -> G1 retargeting with placo (issue 6)",
     "robot play": "kinematic playback of the retargeted G1 (issue 6)",
     "robot track": "whole-body QP control of the simulated G1 (issue 7)",
     "replay": "session replay (issue 8)",
@@ -195,7 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     robot = _add(sub, "robot", help="retarget to, play on and control the Unitree G1")
     robot_sub = robot.add_subparsers(dest="robot_command", metavar="ROBOT_COMMAND", required=True)
-    rt = _add(robot_sub, "retarget", help="SMPL motion -> G1 joint trajectory (CSV)")
+    rt = _add(robot_sub, "retarget", help="SMPL motion -> G1 joint trajectory (CSV)", description=(
+        "Retarget an SMPL motion clip (egoprimo-clip-v1 .npz, e.g. from `egoprimo generate`) to the\n"
+        "Unitree G1 with placo's kinematics QP: body-part scaling, stance feet pinned on the floor,\n"
+        "the centre of mass over the support polygon, joint and velocity limits (robot/retarget.py).\n"
+        "Writes OUT (per frame: root x y z, root quaternion x y z w, the 29 joint angles in the\n"
+        "URDF's order; no header) and OUT with .npz (joint names, fps, foot contacts)."),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     rt.add_argument("motion", type=Path, help="SMPL motion clip (.npz)")
     rt.add_argument("--out", type=Path, required=True, help="robot CSV to write (36 columns, no header)")
     pl = _add(robot_sub, "play", help="play a G1 CSV kinematically")
@@ -260,6 +265,10 @@ def main(argv: list[str] | None = None) -> int:
             from app.data_commands import export
 
             return export(args.clip, args.bvh, args.amass)
+        if name == "robot retarget":
+            from app.robot_commands import retarget_command
+
+            return retarget_command(args.motion, args.out)
         if name == "generate":
             from app.generate_command import generate_command
 

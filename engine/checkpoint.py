@@ -128,11 +128,41 @@ def read_checkpoint_config(directory: str | os.PathLike[str]) -> dict:
     return config
 
 
-def load_checkpoint(directory: str | os.PathLike[str], device: str | torch.device = "cpu") -> LoadedCheckpoint:
-    """Rebuild the model of a checkpoint folder with its weights (strict) and its normaliser."""
+def read_fitting_weights(weights_path: Path, model: nn.Module, error: type, *, folder: str, fitted: str,
+                         config_field: str, kind: str) -> dict[str, torch.Tensor]:
+    """The tensors of a safetensors file, checked to be exactly `model`'s (names and shapes).
+
+    error(path, field, problem) is raised naming the file and the first tensor that does not
+    fit; folder / fitted / config_field / kind word the messages ("the checkpoint",
+    "TripleStreamDiT", "model_config", "models")."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
+    if not weights_path.is_file():
+        raise error(weights_path, "<file>", f"missing; {folder} has no weights")
+    try:
+        weights = load_file(str(weights_path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise error(weights_path, "<file>", f"not a readable safetensors file ({exc})") from None
+    expected = model.state_dict()
+    missing, unexpected = sorted(set(expected) - set(weights)), sorted(set(weights) - set(expected))
+    if missing or unexpected:
+        raise error(
+            weights_path, (missing or unexpected)[0],
+            f"the weights do not fit config.json's {fitted} ({len(missing)} missing: {missing[:3]}, "
+            f"{len(unexpected)} unexpected: {unexpected[:3]}); config.json and model.safetensors come from "
+            f"different {kind}")
+    for name, tensor in weights.items():
+        if tuple(tensor.shape) != tuple(expected[name].shape):
+            raise error(
+                weights_path, name,
+                f"shape {tuple(tensor.shape)}, but config.json's {config_field} needs {tuple(expected[name].shape)}; "
+                f"config.json and model.safetensors come from different {kind}")
+    return weights
+
+
+def load_checkpoint(directory: str | os.PathLike[str], device: str | torch.device = "cpu") -> LoadedCheckpoint:
+    """Rebuild the model of a checkpoint folder with its weights (strict) and its normaliser."""
     directory = Path(directory)
     config = read_checkpoint_config(directory)
     config_path = directory / CONFIG_NAME
@@ -142,30 +172,9 @@ def load_checkpoint(directory: str | os.PathLike[str], device: str | torch.devic
     except (ModelConfigError, TypeError) as exc:
         raise CheckpointError(config_path, "model_config", str(exc)) from None
 
-    weights_path = directory / WEIGHTS_NAME
-    if not weights_path.is_file():
-        raise CheckpointError(weights_path, "<file>", "missing; the checkpoint has no weights")
-    try:
-        weights = load_file(str(weights_path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise CheckpointError(weights_path, "<file>", f"not a readable safetensors file ({exc})") from None
-
     model = MODEL_CLASSES[config["model_class"]](model_config)
-    expected = model.state_dict()
-    missing = sorted(set(expected) - set(weights))
-    unexpected = sorted(set(weights) - set(expected))
-    if missing or unexpected:
-        raise CheckpointError(
-            weights_path, (missing or unexpected)[0],
-            f"the weights do not fit config.json's {config['model_class']} ({len(missing)} missing: {missing[:3]}, "
-            f"{len(unexpected)} unexpected: {unexpected[:3]}); config.json and model.safetensors come from "
-            f"different models")
-    for name, tensor in weights.items():
-        if tuple(tensor.shape) != tuple(expected[name].shape):
-            raise CheckpointError(
-                weights_path, name,
-                f"shape {tuple(tensor.shape)}, but config.json's model_config needs {tuple(expected[name].shape)}; "
-                f"config.json and model.safetensors come from different models")
+    weights = read_fitting_weights(directory / WEIGHTS_NAME, model, CheckpointError, folder="the checkpoint",
+                                   fitted=config["model_class"], config_field="model_config", kind="models")
     model.load_state_dict({k: v.float() for k, v in weights.items()}, strict=True)
     model.to(device).eval()
 

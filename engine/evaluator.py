@@ -460,8 +460,7 @@ def save_evaluator(directory: str | os.PathLike[str], model: TextMotionEvaluator
 def load_evaluator(directory: str | os.PathLike[str], device: str | torch.device = "cpu") -> Evaluator:
     """The evaluator of a folder written by `train_evaluator` (strict about its weights).
     Raises EvaluatorError naming the file and field when the folder is malformed."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
+    from engine.checkpoint import read_fitting_weights
 
     directory = Path(directory)
     if not directory.is_dir():
@@ -478,28 +477,9 @@ def load_evaluator(directory: str | os.PathLike[str], device: str | torch.device
     except (EvaluatorConfigError, TypeError) as exc:
         raise EvaluatorError(config_path, "evaluator_config", str(exc)) from None
 
-    weights_path = directory / WEIGHTS_NAME
-    if not weights_path.is_file():
-        raise EvaluatorError(weights_path, "<file>", "missing; the evaluator folder has no weights")
-    try:
-        weights = load_file(str(weights_path))
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise EvaluatorError(weights_path, "<file>", f"not a readable safetensors file ({exc})") from None
     model = TextMotionEvaluator(evaluator_config)
-    expected = model.state_dict()
-    missing, unexpected = sorted(set(expected) - set(weights)), sorted(set(weights) - set(expected))
-    if missing or unexpected:
-        raise EvaluatorError(
-            weights_path, (missing or unexpected)[0],
-            f"the weights do not fit config.json's evaluator_config ({len(missing)} missing: {missing[:3]}, "
-            f"{len(unexpected)} unexpected: {unexpected[:3]}); config.json and model.safetensors come from "
-            f"different evaluators")
-    for name, tensor in weights.items():
-        if tuple(tensor.shape) != tuple(expected[name].shape):
-            raise EvaluatorError(
-                weights_path, name,
-                f"shape {tuple(tensor.shape)}, but config.json's evaluator_config needs "
-                f"{tuple(expected[name].shape)}; config.json and model.safetensors come from different evaluators")
+    weights = read_fitting_weights(directory / WEIGHTS_NAME, model, EvaluatorError, folder="the evaluator folder",
+                                   fitted="evaluator_config", config_field="evaluator_config", kind="evaluators")
     model.load_state_dict(weights, strict=True)
     encoders = config.get("encoders") if isinstance(config.get("encoders"), dict) else {}
     return Evaluator(model, str(encoders.get("text", "")), directory, device)

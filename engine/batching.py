@@ -8,10 +8,19 @@ clip has one), the pooled egocentric features per ego frame (the clip's
 FeatureCache) and the indices of its narrations in one table of encoded texts
 (all-MiniLM-L6-v2, cached too).
 
+What a sample's text describes must be what its frames show. A window usually
+holds several narrated moments ("walk forward" for 3 s, then "wave" for 2 s), so a
+window is captioned by its narrations told in time order ("walk forward, then wave
+with your right hand", `window_captions`), and it also carries one crop per
+narrated moment (`segments`): exactly that moment's frames with that moment's
+narration. Narrations that share one span are paraphrases (HumanML3D's several
+captions of a clip) and stay alternatives.
+
 `TrainingData.sample_batch` then draws, per sample: a dataset by its mixture
-weight, a window uniformly in it, a task (0.4 / 0.3 / 0.3, engine.tasks), one of
-the window's narrations, and condition dropout (text and ego each hidden with
-p = 0.1) for classifier-free guidance. A global batch is drawn from one rng and
+weight, a window uniformly in it, with probability SEGMENT_SHARE one of its
+narrated crops instead of the whole window, a task (0.4 / 0.3 / 0.3,
+engine.tasks), one of the sample's captions, and condition dropout (text and ego
+each hidden with p = 0.1) for classifier-free guidance. A global batch is drawn from one rng and
 split by rank, so every DDP rank sees its share of the same batch a single
 process would. With `ego_windows_only` (the UniEgoMotion baseline) only windows
 with ego frames are drawn: datasets without any leave the mixture, the others
@@ -28,12 +37,17 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from engine.data.clip import Clip, read_clip
-from engine.data.dataset import T_MAX, read_manifest, windows, window_features
+from engine.data.clip import Clip, TextSegment, read_clip
+from engine.data.dataset import T_MAX, Window, read_manifest, slice_clip, windows, window_features
 from engine.errors import EgoPriMoError, ManifestError
 from engine.model import IMAGE_DIM, TEXT_DIM, Conditions, ModelConfig
 from engine.motion import Normalizer, head_cue
 from engine.tasks import task_masks, sample_task
+
+
+SEGMENT_SHARE = 0.5  # share of samples cropped to one narrated moment of their window
+MIN_SEGMENT_S = 1.0  # shorter narrated moments are not cropped (they still caption their window)
+SPAN_TOLERANCE_S = 0.05  # narrations whose spans agree this closely are paraphrases of one moment
 
 
 class DataMixtureError(EgoPriMoError, ValueError):
@@ -134,8 +148,9 @@ class WindowRecord:
     head_cue: np.ndarray | None  # (n_valid, 18), or None without a head pose
     image_times_s: np.ndarray  # (N,) seconds from the window's first frame
     image_pooled: np.ndarray | None  # (N, 1280), or None without ego frames
-    text_ids: tuple[int, ...]  # rows of TrainingData's text table, one per narration
+    text_ids: tuple[int, ...]  # rows of TrainingData's text table: alternative captions of these frames
     clip_path: str
+    segments: tuple[WindowRecord, ...] = ()  # one crop per narrated moment (a crop has none of its own)
 
     @property
     def n_valid(self) -> int:
@@ -174,6 +189,7 @@ class SampleSpec:
     task: str
     text_id: int | None  # None: text hidden
     show_ego: bool
+    segment: int = -1  # which of the window's narrated crops; -1: the whole window
 
 
 class TrainingData:
@@ -248,8 +264,14 @@ class TrainingData:
 
     # --------------------------------------------------------------------- batches
 
+    def record(self, spec: SampleSpec) -> WindowRecord:
+        """The frames a sample is made of: its window, or one of the window's narrated crops."""
+        window = self.records[spec.dataset][spec.window]
+        return window if spec.segment < 0 else window.segments[spec.segment]
+
     def draw(self, rng: np.random.Generator, batch_size: int, text_dropout: float = 0.1,
-             ego_dropout: float = 0.1, ego_windows_only: bool = False) -> list[SampleSpec]:
+             ego_dropout: float = 0.1, ego_windows_only: bool = False,
+             segment_share: float = SEGMENT_SHARE) -> list[SampleSpec]:
         """The random choices of a global batch (the same on every rank for the same rng);
         ego_windows_only: only windows with ego frames (see the module doc)."""
         weights, eligible = self.weights, None
@@ -268,13 +290,16 @@ class TrainingData:
                 w = int(rng.integers(len(self.records[d])))
             else:
                 w = int(eligible[d][rng.integers(len(eligible[d]))])
-            record = self.records[d][w]
+            record, segment = self.records[d][w], -1
+            if record.segments and rng.random() < segment_share:
+                segment = int(rng.integers(len(record.segments)))
+                record = record.segments[segment]
             task = sample_task(rng, record.n_valid, self.t_max)
             text_id = int(record.text_ids[rng.integers(len(record.text_ids))]) if record.text_ids else None
             if rng.random() < text_dropout:
                 text_id = None
             show_ego = bool(rng.random() >= ego_dropout)
-            specs.append(SampleSpec(d, w, task, text_id, show_ego))
+            specs.append(SampleSpec(d, w, task, text_id, show_ego, segment))
         return specs
 
     def sample_batch(self, rng: np.random.Generator, batch_size: int, normalizer: Normalizer, config: ModelConfig,
@@ -302,7 +327,7 @@ class TrainingData:
         image_visible = np.zeros((B, N), bool)
         text_visible = np.zeros(B, bool)
         for b, spec in enumerate(specs):
-            r = self.records[spec.dataset][spec.window]
+            r = self.record(spec)
             n = r.n_valid
             times = r.image_times_s[:N]
             m = task_masks(spec.task, n, T, times, has_text=spec.text_id is not None,
@@ -333,7 +358,41 @@ class TrainingData:
         return Batch(t(x1), cond, t(masks["predict"]), padding, tuple(s.task for s in specs))
 
 
-def window_record(window, clip: Clip, ego: np.ndarray | None, sentences: dict[str, int], path: str) -> WindowRecord:
+def narrated_moments(texts: list[TextSegment]) -> list[tuple[float, float, tuple[str, ...]]]:
+    """Narrations grouped into moments, in time order: (start_s, end_s, paraphrases).
+    Narrations whose spans agree within SPAN_TOLERANCE_S describe the same moment."""
+    moments: list[tuple[float, float, list[str]]] = []
+    for seg in sorted(texts, key=lambda s: (s.start_s, s.end_s)):
+        for start, end, sentences in moments:
+            if abs(start - seg.start_s) <= SPAN_TOLERANCE_S and abs(end - seg.end_s) <= SPAN_TOLERANCE_S:
+                if seg.text not in sentences:
+                    sentences.append(seg.text)
+                break
+        else:
+            moments.append((seg.start_s, seg.end_s, [seg.text]))
+    return [(start, end, tuple(sentences)) for start, end, sentences in moments]
+
+
+def window_captions(texts: list[TextSegment]) -> tuple[str, ...]:
+    """Captions of a whole window: one moment's paraphrases as they are; several moments
+    told in time order, "A, then B, then C" (one caption per paraphrase of the
+    most-paraphrased moment, the others' paraphrases taken in turn)."""
+    moments = narrated_moments(texts)
+    if len(moments) <= 1:
+        return moments[0][2] if moments else ()
+    n = max(len(m[2]) for m in moments)
+    captions = []
+    for k in range(n):
+        told = [m[2][k % len(m[2])] for m in moments]
+        told = [t for i, t in enumerate(told) if i == 0 or t != told[i - 1]]  # "stand still, then stand still"
+        captions.append(", then ".join(told))
+    return tuple(dict.fromkeys(captions))
+
+
+def window_record(window: Window, clip: Clip, ego: np.ndarray | None, sentences: dict[str, int], path: str,
+                  crops: bool = True) -> WindowRecord:
+    """A window's features, conditions and captions; `crops`: with one crop per narrated moment
+    that is at least MIN_SEGMENT_S long and shorter than the window."""
     feats = window_features(window)
     cue = head_cue(feats.head_pose_canon) if feats.head_pose_canon is not None else None
     t0 = window.start_frame / clip.fps
@@ -341,9 +400,20 @@ def window_record(window, clip: Clip, ego: np.ndarray | None, sentences: dict[st
     pooled = None
     if ego is not None and clip.ego_times_s is not None:
         t1 = (window.start_frame + window.n_valid - 1) / clip.fps
-        keep = (clip.ego_times_s >= t0 - 1e-6) & (clip.ego_times_s <= t1 + 1e-6)
-        if keep.any():
+        keep = np.nonzero((clip.ego_times_s >= t0 - 1e-6) & (clip.ego_times_s <= t1 + 1e-6))[0]
+        if len(keep):
             times = (clip.ego_times_s[keep] - t0).astype(np.float32)
-            pooled = ego[keep]
-    ids = tuple(sentences.setdefault(s.text, len(sentences)) for s in window.clip.texts)
-    return WindowRecord(feats.features, cue, times, pooled, ids, path)
+            pooled = ego[keep[0]: keep[-1] + 1]  # ego times are sorted: a view, not a copy
+    ids = tuple(sentences.setdefault(text, len(sentences)) for text in window_captions(window.clip.texts))
+    segments = []
+    if crops:
+        fps, n = window.clip.fps, window.n_valid
+        for start_s, end_s, paraphrases in narrated_moments(window.clip.texts):
+            a, b = max(int(round(start_s * fps)), 0), min(int(round(end_s * fps)) + 1, n)
+            if b - a < MIN_SEGMENT_S * fps or b - a >= n:
+                continue
+            crop = Window(slice_clip(window.clip, a, b), window.start_frame + a, window.t_max)
+            crop = Window(crop.clip.replace(texts=[TextSegment(0.0, (b - a - 1) / fps, t) for t in paraphrases]),
+                          crop.start_frame, crop.t_max)
+            segments.append(window_record(crop, clip, ego, sentences, path, crops=False))
+    return WindowRecord(feats.features, cue, times, pooled, ids, path, tuple(segments))

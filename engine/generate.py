@@ -136,7 +136,7 @@ def generate_motion(
         seen = _visible_ego_clip(window.clip, task, config.t_max)  # only the ego frames the task shows are encoded
         seen_window = Window(seen, 0, config.t_max)
         ego = pooled_ego_features(seen, image_factory)
-        record = window_record(seen_window, seen, ego, {}, "<clip>")
+        record = window_record(seen_window, seen, ego, {}, "<clip>", crops=False)
         T_world_canon = window_features(window).T_world_canon
     else:
         record = None
@@ -283,7 +283,7 @@ def _padded_record(record, n: int, motion_dim: int, texts: TextTable):
     cue = record.head_cue
     if cue is not None:
         cue = np.concatenate([cue, np.zeros((pad, cue.shape[1]), np.float32)])
-    return dataclasses.replace(record, features=features, head_cue=cue, text_ids=text_ids)
+    return dataclasses.replace(record, features=features, head_cue=cue, text_ids=text_ids, segments=())
 
 
 def _output_clip(pose_aa: np.ndarray, trans: np.ndarray, prompt: str | None, given: Clip | None) -> Clip:

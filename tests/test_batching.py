@@ -10,10 +10,12 @@ from engine.batching import (
     TrainingData,
     mixture_weights,
     parse_data_source,
+    narrated_moments,
     precompute_ego_features,
+    window_captions,
 )
 from engine.data.clip import TextSegment, write_clip
-from engine.data.dataset import build_manifest, write_manifest
+from engine.data.dataset import Window, build_manifest, slice_clip, window_features, write_manifest
 from engine.encoders import FeatureCache
 from engine.model import ModelConfig
 
@@ -68,8 +70,48 @@ def test_windows_streams_and_texts(data):
     first, second = data.records[0][0], data.records[0][1]
     assert first.image_pooled is not None and first.image_pooled.shape == (len(first.image_times_s), 1280)
     assert second.image_pooled is None and second.head_cue.shape == (T - 4, 18)
-    assert len(first.text_ids) == 2 and data.texts.pooled.shape == (4, 384)
+    # clip 0's two moments caption its window in time order, and the shorter one is also a crop of its own
+    assert len(first.text_ids) == 1 and data.texts.pooled.shape == (4, 384)
+    assert len(first.segments) == 1 and not second.segments
     assert set(data.encoders) == {"text", "image"}
+
+
+def test_window_captions_tell_moments_in_time_order_and_keep_paraphrases():
+    later, earlier = TextSegment(2.0, 4.0, "wave"), TextSegment(0.0, 2.0, "walk forward")
+    assert window_captions([later, earlier]) == ("walk forward, then wave",)
+    paraphrases = [TextSegment(0.0, 4.0, "a person jumps"), TextSegment(0.01, 4.0, "someone hops")]
+    assert window_captions(paraphrases) == ("a person jumps", "someone hops")
+    repeated = [TextSegment(0.0, 1.0, "stand still"), TextSegment(1.0, 2.0, "stand still"), TextSegment(2.0, 3.0, "jump")]
+    assert window_captions(repeated) == ("stand still, then jump",)
+    assert window_captions([]) == ()
+    moments = narrated_moments([later, earlier] + paraphrases)
+    assert [m[:2] for m in moments] == [(0.0, 2.0), (0.0, 4.0), (2.0, 4.0)]
+    assert moments[1][2] == ("a person jumps", "someone hops")
+
+
+def test_a_crop_is_exactly_its_moment(tmp_path, cache):
+    clip = make_clip(n_frames=T - 4, seed=5, ego=True)
+    fps = clip.fps
+    texts = [TextSegment(0.0, 20 / fps, "stand still"), TextSegment(20 / fps, 59 / fps, "wave with your right hand")]
+    write_clip(clip.replace(texts=texts), tmp_path / "c.npz")
+    write_manifest(build_manifest(tmp_path, splits={"c.npz": "train"}, progress=False).manifest)
+    data = TrainingData.load((DataSource(str(tmp_path)),), t_max=T, cache=cache, progress=False)
+    window = data.records[0][0]
+    sentences = [None] * len(data.texts.pooled)
+    # the window is captioned as a whole; the short "stand still" moment (< MIN_SEGMENT_S) gets no crop
+    assert len(window.segments) == 1 and len(window.text_ids) == 1
+    crop = window.segments[0]
+    expected = window_features(Window(slice_clip(clip, 20, 60), 20, T))
+    assert crop.n_valid == 40 and np.allclose(crop.features, expected.features)
+    assert np.all((crop.image_times_s >= 0) & (crop.image_times_s <= 39 / fps + 1e-6))
+    assert len(crop.image_pooled) == len(crop.image_times_s) and crop.image_pooled.base is not None  # a view
+    assert crop.text_ids != window.text_ids and len(sentences) == 2
+    specs = data.draw(np.random.default_rng(0), 20, text_dropout=0.0, segment_share=1.0)
+    assert all(s.segment == 0 and s.text_id == crop.text_ids[0] for s in specs)
+    batch = data.collate(specs[:2], data.normalizer(), CONFIG)
+    assert batch.padding_mask.sum(1).tolist() == [40, 40]
+    whole = data.draw(np.random.default_rng(0), 20, text_dropout=0.0, segment_share=0.0)
+    assert all(s.segment == -1 and s.text_id == window.text_ids[0] for s in whole)
 
 
 def test_batch_shapes_and_masks(data):

@@ -202,7 +202,6 @@ class ReachTable(Skill):
         n = n_frames_for(params["duration_s"], fps)
         plan, t = Plan.hold(stance, n), times(n, fps)
         side = params["side"]
-        k = SIDES.index(side)
         point = self.reach_point(state, params, target)
         angles = np.deg2rad(np.arange(0.0, 71.0, 2.5))
         backs = 0.1 * np.sin(angles)

@@ -15,7 +15,6 @@ EXIT_BAD_INPUT = 1
 
 NOT_BUILT: dict[str, str] = {
     "run": "the streaming engine, REPL and simulation (issue 8; Zenoh and the browser view: issue 9)",
-    "robot play": "kinematic playback of the retargeted G1 (issue 6)",
     "robot track": "whole-body QP control of the simulated G1 (issue 7)",
     "replay": "session replay (issue 8)",
     "export": "session export (issue 8)",
@@ -203,9 +202,14 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     rt.add_argument("motion", type=Path, help="SMPL motion clip (.npz)")
     rt.add_argument("--out", type=Path, required=True, help="robot CSV to write (36 columns, no header)")
-    pl = _add(robot_sub, "play", help="play a G1 CSV kinematically")
-    pl.add_argument("csv", type=Path, help="robot CSV (root xyz, quat xyzw, 29 joints)")
-    pl.add_argument("--video", type=Path, help="render to this mp4 instead of the browser")
+    pl = _add(robot_sub, "play", help="play a G1 CSV kinematically", description=(
+        "Render a G1 motion CSV (from `egoprimo robot retarget`) kinematically: the robot's meshes posed\n"
+        "frame by frame, no physics, beside the SMPL skeleton it came from (--source, orange), so a\n"
+        "person can judge the retargeting: feet that slide or float, hands that miss."),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    pl.add_argument("csv", type=Path, help="robot CSV (root xyz, quat xyzw, 29 joints; its .npz beside it)")
+    pl.add_argument("--video", type=Path, help="mp4 to write (required until the browser view exists)")
+    pl.add_argument("--source", type=Path, help="the SMPL motion clip (.npz) the CSV was retargeted from")
     tr = _add(robot_sub, "track", help="track a motion with the whole-body controller")
     tr.add_argument("motion", type=Path, help="SMPL motion clip (.npz)")
     tr.add_argument("--headless", action="store_true", help="no browser view")
@@ -269,6 +273,10 @@ def main(argv: list[str] | None = None) -> int:
             from app.robot_commands import retarget_command
 
             return retarget_command(args.motion, args.out)
+        if name == "robot play":
+            from app.robot_commands import play_command
+
+            return play_command(args.csv, args.video, args.source)
         if name == "generate":
             from app.generate_command import generate_command
 

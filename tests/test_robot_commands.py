@@ -31,3 +31,52 @@ def test_retarget_refuses_a_malformed_clip_in_one_line(tmp_path, capsys):
     assert main(["robot", "retarget", str(bad), "--out", str(tmp_path / "r.csv")]) == EXIT_BAD_INPUT
     assert "egoprimo robot retarget:" in capsys.readouterr().err
     assert not (tmp_path / "r.csv").exists()
+
+
+def _orange_and_grey_pixels(frame_bgr):
+    b, g, r = (frame_bgr[..., i].astype(int) for i in range(3))
+    orange = (r > 180) & (g > 60) & (g < 190) & (b < 90)
+    grey = (abs(r - g) < 12) & (abs(g - b) < 12) & (r > 90) & (r < 230)
+    return int(orange.sum()), int(grey.sum())
+
+
+def test_play_renders_the_robot_beside_its_source_skeleton(tmp_path, capsys):
+    import cv2
+
+    pose, trans = rest_pose_upright(12)
+    clip = write_clip(Clip(fps=30.0, pose_aa=pose.astype(np.float32), trans=trans.astype(np.float32)),
+                      tmp_path / "m.npz")
+    csv = tmp_path / "robot.csv"
+    assert main(["robot", "retarget", str(clip), "--out", str(csv)]) == 0
+    assert f"egoprimo robot play {csv} --source {clip}" in capsys.readouterr().out
+    video = tmp_path / "robot.mp4"
+    assert main(["robot", "play", str(csv), "--source", str(clip), "--video", str(video)]) == 0
+    assert str(video) in capsys.readouterr().out
+    cap = cv2.VideoCapture(str(video))
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    assert len(frames) == 12 and frames[0].shape == (480, 640, 3)
+    orange, grey = _orange_and_grey_pixels(frames[-1][:448])
+    assert orange > 300, "the SMPL skeleton is not drawn"
+    assert grey > 2000, "the robot is not drawn"
+    # the skeleton stands to the robot's left, which the camera in front sees on the image's right
+    b, g, r = (frames[-1][:448, :, i].astype(int) for i in range(3))
+    cols = np.nonzero(((r > 180) & (g > 60) & (g < 190) & (b < 90)).any(axis=0))[0]
+    assert cols.mean() > 320
+
+
+def test_play_refuses_a_source_that_is_not_the_csvs(tmp_path, capsys):
+    pose, trans = rest_pose_upright(12)
+    clip = write_clip(Clip(fps=30.0, pose_aa=pose.astype(np.float32), trans=trans.astype(np.float32)),
+                      tmp_path / "m.npz")
+    other = write_clip(Clip(fps=30.0, pose_aa=pose[:8].astype(np.float32), trans=trans[:8].astype(np.float32)),
+                       tmp_path / "other.npz")
+    csv = tmp_path / "robot.csv"
+    assert main(["robot", "retarget", str(clip), "--out", str(csv)]) == 0
+    capsys.readouterr()
+    assert main(["robot", "play", str(csv), "--source", str(other), "--video", str(tmp_path / "v.mp4")]) == 2
+    assert "has 8 frames" in capsys.readouterr().err and not (tmp_path / "v.mp4").exists()

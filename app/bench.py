@@ -97,6 +97,31 @@ def bench_model(repeats: int) -> dict[str, float]:
     return results
 
 
+def bench_robot(repeats: int) -> dict[str, float]:
+    """SMPL -> G1 retargeting with placo on this machine (one thread: placo does not
+    parallelise): offline frames/s over an 8 s synthetic clip (walk, wave, squat), and
+    the online step's median latency per frame (warm-started, as the app runs it).
+    GMR, the public reference, claims 35-70 frames/s."""
+    from engine import skeleton as sk
+    from engine.synth.world import synthesize_clip
+    from robot.retarget import Retargeter
+
+    clip = synthesize_clip(0, 1, skills=("walk_forward", "wave", "squat"), streams="text").clip
+    joints = sk.joints_from_pose(clip.pose_aa.astype(np.float64), clip.trans.astype(np.float64))
+    retargeter = Retargeter(fps=clip.fps)
+    offline_s = median_seconds(lambda: retargeter.retarget_clip(joints, clip.fps), max(1, repeats // 5))
+    contacts = [(True, True)] * len(joints)
+    retargeter.reset(joints[0])
+    step_s = []
+    for t in range(1, len(joints)):
+        start = time.perf_counter()
+        retargeter.step(joints[t], contacts[t], frame_index=t)
+        step_s.append(time.perf_counter() - start)
+    return {"retarget_offline_frames_per_s": len(joints) / offline_s,
+            "retarget_online_step_median_ms": 1e3 * statistics.median(step_s),
+            "retarget_online_step_p95_ms": 1e3 * float(np.percentile(step_s, 95))}
+
+
 def bench_encoders(repeats: int) -> dict[str, float]:
     from engine.encoders.bench import benchmark_encoders
 
@@ -128,7 +153,7 @@ def run_benchmarks(quick: bool = False, out: Path | None = None) -> int:
     print("egoprimo bench: " + ", ".join(f"{k} {v}" for k, v in header.items()))
     results: dict[str, float] = {}
     for name, bench in (("motion", bench_motion), ("model", bench_model), ("synth", bench_synth),
-                        ("encoders", bench_encoders), ("quality vs steps", bench_quality_vs_steps)):
+                        ("encoders", bench_encoders), ("robot", bench_robot), ("quality vs steps", bench_quality_vs_steps)):
         print(f"[{name}]")
         for key, value in bench(repeats).items():
             results[key] = value

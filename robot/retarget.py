@@ -23,8 +23,10 @@ sum of named tasks whose weights all sit in `RetargetConfig`:
 plus joint limits and velocity limits (the URDF's) as hard constraints.
 
 Scaling (`BodyScales`, computed from the SMPL rest skeleton and the G1 at its zero
-pose): the pelvis position is scaled about the world origin by the height ratio
-(`root`: the G1's standing pelvis height over SMPL's), so the floor stays at z = 0.
+pose): the pelvis position is scaled by the height ratio (`root`: the G1's standing
+pelvis height over SMPL's), its height about the floor, so the floor stays at z = 0, and
+its path over the floor about where the motion starts (`anchor_xy`), so the robot
+starts where the person does; a walk of 3 m becomes one of 3 m x root.
 The trunk is the robot's own: hips and shoulders sit at the G1's offsets, turned by
 the pelvis and torso orientations read from SMPL. Limb bones (hip -> knee -> ankle,
 shoulder -> elbow -> wrist -> hand) are SMPL's bone vectors scaled by the leg, arm and
@@ -324,8 +326,11 @@ class Targets:
     rotations: dict[str, np.ndarray]
 
 
-def scaled_targets(joints: np.ndarray, scales: BodyScales, geometry: G1Geometry) -> Targets:
-    """(24, 3) SMPL joints (world, z up, m) -> targets of the named G1 frames (module doc)."""
+def scaled_targets(joints: np.ndarray, scales: BodyScales, geometry: G1Geometry,
+                   anchor_xy: np.ndarray | None = None) -> Targets:
+    """(24, 3) SMPL joints (world, z up, m) -> targets of the named G1 frames (module doc).
+    anchor_xy: the floor point (m) the pelvis path is scaled about (the retargeter uses
+    where the motion started); None: the world origin."""
     rest = _human_rest_frames()
     now = _human_frames(joints)
     # Rotations relative to the upright rest pose: the G1's zero-pose frames are identity.
@@ -333,6 +338,8 @@ def scaled_targets(joints: np.ndarray, scales: BodyScales, geometry: G1Geometry)
     for side in SIDES:
         rotations[f"{side}_foot"] = _yaw_matrix(now[f"{side}_foot_yaw"] - rest[f"{side}_foot_yaw"])
     p_pelvis = scales.root * joints[0]
+    if anchor_xy is not None:  # scaled about the anchor: it stays put
+        p_pelvis[:2] += (1.0 - scales.root) * np.asarray(anchor_xy, np.float64)
     positions = {"pelvis": p_pelvis}
     R_pelvis, R_torso = rotations["pelvis"], rotations["torso"]
     p_torso = p_pelvis + R_pelvis @ geometry.torso_in_pelvis
@@ -415,6 +422,7 @@ class Retargeter:
         self.set_fps(fps)
         self._pins: dict[str, np.ndarray | None] = {s: None for s in SIDES}  # T_world_ankle while in stance
         self._started = False
+        self.anchor_xy = np.zeros(2)  # set by reset: the first pelvis xy, m
 
     # -- the QP, built once from named tasks
     def _build_solver(self) -> None:
@@ -485,7 +493,7 @@ class Retargeter:
     def _set_targets(self, joints_t: np.ndarray, contacts: Sequence[bool],
                      effector_targets: Mapping[str, tuple[np.ndarray, float]], pin_to_targets: bool) -> None:
         c = self.config
-        targets = scaled_targets(joints_t, c.scales, self.geometry)
+        targets = scaled_targets(joints_t, c.scales, self.geometry, self.anchor_xy)
         positions = dict(targets.positions)
         weights = {name: self._keypoint_weights(name).position for name in POSITION_KEYPOINTS}
         weights.update({f"{s}_foot": c.swing_foot.position for s in SIDES})
@@ -591,10 +599,12 @@ class Retargeter:
     # -- the online API
     def reset(self, joints_0: np.ndarray, contacts: Sequence[bool] = (True, True)) -> RobotFrame:
         """Start a motion at (24, 3) SMPL joints: the G1 in its stand pose at the scaled
-        pelvis pose, then solved to convergence (no velocity limits); feet in contact
+        pelvis pose (the path is scaled about this first pelvis position, `anchor_xy`, so the
+        robot starts where the person does and stays near the objects they use), then solved to convergence (no velocity limits); feet in contact
         are pinned at their scaled targets."""
         joints_0 = check_joints(np.asarray(joints_0)[None])[0]
-        targets = scaled_targets(joints_0, self.config.scales, self.geometry)
+        self.anchor_xy = joints_0[0, :2].copy()  # the robot starts where the person does
+        targets = scaled_targets(joints_0, self.config.scales, self.geometry, self.anchor_xy)
         q = np.zeros_like(self.robot.state.q)
         q[:3] = targets.positions["pelvis"]
         q[3:7] = rot.matrix_to_quat_wxyz(targets.rotations["pelvis"])[[1, 2, 3, 0]]  # xyzw

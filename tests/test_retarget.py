@@ -100,7 +100,7 @@ def test_keypoints_follow_the_scaled_targets(retargeter, reach):
     errors: dict[str, float] = {}
     for t in range(len(joints)):
         _set_state(retargeter, motion, t)
-        targets = scaled_targets(joints[t], retargeter.config.scales, retargeter.geometry)
+        targets = scaled_targets(joints[t], retargeter.config.scales, retargeter.geometry, joints[0, 0, :2])
         for name, target in targets.positions.items():
             error = np.linalg.norm(retargeter.robot.get_T_world_frame(FRAMES[name])[:3, 3] - target)
             errors[name] = max(errors.get(name, 0.0), float(error))
@@ -142,7 +142,8 @@ def test_planted_foot_stays_put_and_soles_sit_on_the_floor(retargeter, step):
 def test_interaction_target_is_reached_at_its_frame(retargeter):
     joints = reachable_motion()
     frame = 40
-    scaled = scaled_targets(joints[frame], retargeter.config.scales, retargeter.geometry).positions["right_hand"]
+    scaled = scaled_targets(joints[frame], retargeter.config.scales, retargeter.geometry,
+                            joints[0, 0, :2]).positions["right_hand"]
     ball = scaled + np.array([0.15, 0.05, -0.10])  # an object 19 cm from where the scaled hand would be
     motion = retargeter.retarget_clip(joints, FPS, interactions=[(frame, "right_hand", ball)])
     _set_state(retargeter, motion, frame)
@@ -178,3 +179,10 @@ def test_online_step_is_the_offline_path(retargeter, reach):
     np.testing.assert_allclose(frame.joint_pos, motion.joint_pos[-1], atol=1e-9)
     with pytest.raises(RetargetInputError, match="frame 12"):
         retargeter.step(np.full((24, 3), np.nan), (True, True), frame_index=12)
+
+
+def test_the_robot_starts_where_the_person_does(retargeter):
+    joints = reachable_motion(10) + np.array([3.0, -2.0, 0.0])  # 3.6 m from the world origin
+    motion = retargeter.retarget_clip(joints, FPS)
+    assert np.linalg.norm(motion.root_pos[0, :2] - joints[0, 0, :2]) < 0.01
+    assert np.allclose(retargeter.anchor_xy, joints[0, 0, :2])

@@ -161,6 +161,7 @@ class RetargetConfig:
     # self-collision stand-ins (BODY_CAPSULES, ARM_SPHERES)
     self_collision_weight: float = 500.0  # beats an interaction (100) pulling a hand into the chest
     self_collision_margin_m: float = 0.01
+    self_collision_extra_iterations: int = 6  # more QP iterations on a frame whose arm still intersects
     # limits and regularisation
     joint_limits: bool = True
     velocity_limits: bool = True
@@ -561,8 +562,11 @@ class Retargeter:
             self.solver.remove_constraint(self.com)
             self.com = None
 
-    def _update_self_collision(self) -> None:
+    def _update_self_collision(self) -> float:
+        """Aim each arm point within the margin of a body capsule out of it; returns the
+        smallest gap (m, negative: intersecting)."""
         c = self.config
+        smallest = np.inf
         for task, point_frame, point_radius, (body_frame, a, b, body_radius) in self.collision_tasks:
             p = self._T(point_frame)[:3, 3]
             T_body = self._T(body_frame)
@@ -571,6 +575,7 @@ class Retargeter:
             closest = _closest_on_segment(p, a_w, b_w)
             away = p - closest
             clearance = point_radius + body_radius + c.self_collision_margin_m
+            smallest = min(smallest, float(np.linalg.norm(away)) - point_radius - body_radius)
             if np.linalg.norm(away) >= clearance:
                 task.configure(task.name, "soft", 0.0)
                 continue
@@ -579,10 +584,15 @@ class Retargeter:
                                                            else np.array([0.0, 1.0, 0.0]), n)[:, [2, 0, 1]].T
             task.target_world = closest + n * clearance
             task.configure(task.name, "soft", c.self_collision_weight)
+        return smallest
 
     def _solve(self, iterations: int, frame_index: int | None) -> None:
-        for _ in range(iterations):
-            self._update_self_collision()
+        """`iterations` QP iterations, and up to config.self_collision_extra_iterations more
+        while an arm point is inside a body capsule (a hand pulled fast into the chest)."""
+        for i in range(iterations + self.config.self_collision_extra_iterations):
+            gap = self._update_self_collision()
+            if i >= iterations and gap >= 0.0:
+                break
             try:
                 self.solver.solve(True)
             except Exception as error:  # placo raises a QPError (RuntimeError) when infeasible

@@ -186,3 +186,29 @@ def test_the_robot_starts_where_the_person_does(retargeter):
     motion = retargeter.retarget_clip(joints, FPS)
     assert np.linalg.norm(motion.root_pos[0, :2] - joints[0, 0, :2]) < 0.01
     assert np.allclose(retargeter.anchor_xy, joints[0, 0, :2])
+
+
+@pytest.mark.parametrize("offset_m", [(0.10, 0.0, 0.0), (0.02, 0.0, 0.05)])
+def test_a_hand_pulled_into_the_chest_stays_out_of_it(offset_m):
+    """An interaction target inside the torso capsule: the self-collision task keeps the
+    arm out (within 1.5 cm); with its weight at 0 the hand goes 5+ cm in."""
+    import dataclasses
+
+    from robot.retarget_quality import _arm_clearance, _set_state
+
+    pose, trans = sk.rest_pose_upright(40)
+    joints = _on_floor(sk.joints_from_pose(pose, trans))
+    clearances = []
+    for weight in (RetargetConfig().self_collision_weight, 0.0):
+        rt = Retargeter(dataclasses.replace(RetargetConfig(), self_collision_weight=weight))
+        rt.reset(joints[0])
+        target = rt.robot.get_T_world_frame("torso_link")[:3, 3] + np.array(offset_m)
+        motion = rt.retarget_clip(joints, FPS, interactions=[(30, "right_hand", target)])
+        gaps = []
+        for t in range(motion.n_frames):
+            _set_state(rt, motion, t)
+            gaps.append(_arm_clearance(rt))
+        clearances.append(min(gaps))
+    print(f"\nsmallest arm-torso gap: {clearances[0] * 100:.1f} cm with the task, {clearances[1] * 100:.1f} cm without")
+    assert clearances[0] > -0.015
+    assert clearances[1] < -0.05

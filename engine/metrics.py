@@ -548,6 +548,23 @@ def head_consistency(pred_head_xyz, observed_head_xyz, fps: float = FPS) -> dict
 # ----------------------------------------------------------------------------- motion descriptors
 
 
+SWAY_WINDOW_S = 0.3  # motion faster than this (waving, clapping at 1.2-3 Hz) counts as sway
+HELD_SPEED_M_S = 0.15  # a raised wrist moving up or down slower than this is held up
+
+
+def _sway_rms(x: np.ndarray, fps: float, where: np.ndarray | None = None) -> float:
+    """(T, D) signal -> RMS norm of x minus its SWAY_WINDOW_S moving average (edges held),
+    over the frames `where` is True (all by default; 0 if fewer than SWAY_WINDOW_S of them)."""
+    k = max(3, int(round(SWAY_WINDOW_S * fps)) | 1)  # odd
+    where = np.ones(len(x), bool) if where is None else where
+    if len(x) < k or where.sum() < k:
+        return 0.0
+    padded = np.pad(x, ((k // 2, k // 2), (0, 0)), mode="edge")
+    kernel = np.ones(k) / k
+    smooth = np.stack([np.convolve(padded[:, d], kernel, mode="valid") for d in range(x.shape[1])], axis=1)
+    return float(np.sqrt(np.mean(np.sum((x - smooth) ** 2, axis=1)[where])))
+
+
 def motion_descriptors(joints, fps: float = FPS) -> dict[str, float]:
     """A few readable numbers that say what a motion does (to check it follows its prompt).
 
@@ -560,6 +577,11 @@ def motion_descriptors(joints, fps: float = FPS) -> dict[str, float]:
       rwrist_raised_s      time the right wrist is above the right shoulder, s (waves, raised hands)
       lwrist_raised_s      the same for the left wrist and shoulder, s
       foot_lift_m          the higher of the two ankles' rise above their lowest point, m (kicks, steps)
+      rwrist_sway_m        while the right wrist is held above its shoulder (rising or falling slower
+                           than HELD_SPEED_M_S): RMS of its horizontal motion about the shoulder
+                           faster than SWAY_WINDOW_S (its position minus a SWAY_WINDOW_S moving
+                           average), m (waves: a few cm; a raised hand held still: ~0)
+      hands_gap_sway_m     RMS of the wrists' distance minus its SWAY_WINDOW_S moving average, m (claps)
     """
     j = _joints(joints, "motion_descriptors", min_frames=2)
     pelvis = j[:, 0]
@@ -572,7 +594,11 @@ def motion_descriptors(joints, fps: float = FPS) -> dict[str, float]:
     forward = np.array([np.cos(h0), np.sin(h0)])
     yaw = np.degrees(np.angle(np.exp(1j * (heading(len(j) - 1) - h0))))
     ankles = j[:, [7, 8], 2]
+    wrist_up_speed = np.abs(np.gradient(j[:, 21, 2] - j[:, 17, 2]) * fps)
+    held_up = (j[:, 21, 2] > j[:, 17, 2]) & (wrist_up_speed < HELD_SPEED_M_S)  # raised, not rising or falling
     return {
+        "rwrist_sway_m": _sway_rms((j[:, 21] - j[:, 17])[:, :2], fps, where=held_up),
+        "hands_gap_sway_m": _sway_rms(np.linalg.norm(j[:, 21] - j[:, 20], axis=-1)[:, None], fps),
         "forward_m": float((pelvis[-1, :2] - pelvis[0, :2]) @ forward),
         "yaw_deg": float(yaw),
         "pelvis_drop_m": float(pelvis[0, 2] - pelvis[:, 2].min()),

@@ -320,3 +320,20 @@ def test_motion_descriptors_of_a_body_walking_turning_and_raising_its_right_hand
     raised[30:, 17] = [0, 0, -1.5]  # right shoulder (SMPL frame: the arm along -x): up over the head
     d = motion_descriptors(sk.joints_from_pose(raised, trans))
     assert d["rwrist_raised_s"] == pytest.approx(1.0, abs=0.05) and d["lwrist_raised_s"] == 0
+
+
+def test_sway_of_a_raised_hand_waving_at_a_known_frequency():
+    from engine.metrics import SWAY_WINDOW_S, motion_descriptors
+
+    fps, amplitude_m, freq_hz = 30.0, 0.1, 2.0
+    pose, trans = sk.rest_pose_upright(120)
+    joints = sk.joints_from_pose(pose, trans)
+    t = np.arange(120) / fps
+    joints[:, 21] = joints[:, 17] + np.stack([0 * t, amplitude_m * np.sin(2 * np.pi * freq_hz * t), 0 * t + 0.2], 1)
+    k = int(round(SWAY_WINDOW_S * fps)) | 1
+    gain = np.sin(np.pi * freq_hz * k / fps) / (k * np.sin(np.pi * freq_hz / fps))  # the moving average's
+    expected = amplitude_m * (1 - gain) / np.sqrt(2)
+    d = motion_descriptors(joints, fps)
+    assert d["rwrist_sway_m"] == pytest.approx(expected, rel=0.05)
+    joints[:, 21] = joints[:, 17] + np.array([0.0, 0.0, 0.2])  # held still: no sway
+    assert motion_descriptors(joints, fps)["rwrist_sway_m"] == pytest.approx(0.0, abs=1e-9)

@@ -38,7 +38,17 @@ from torch import Tensor
 from tqdm import tqdm
 
 from engine.data.clip import Clip, TextSegment, read_clip
-from engine.data.dataset import T_MAX, Window, read_manifest, slice_clip, windows, window_features
+from engine.data.dataset import (
+    MIN_SEGMENT_S,
+    T_MAX,
+    Window,
+    narrated_moments,
+    read_manifest,
+    slice_clip,
+    window_captions,
+    window_features,
+    windows,
+)
 from engine.errors import EgoPriMoError, ManifestError
 from engine.model import IMAGE_DIM, TEXT_DIM, Conditions, ModelConfig
 from engine.motion import Normalizer, head_cue
@@ -46,8 +56,6 @@ from engine.tasks import task_masks, sample_task
 
 
 SEGMENT_SHARE = 0.5  # share of samples cropped to one narrated moment of their window
-MIN_SEGMENT_S = 1.0  # shorter narrated moments are not cropped (they still caption their window)
-SPAN_TOLERANCE_S = 0.05  # narrations whose spans agree this closely are paraphrases of one moment
 
 
 class DataMixtureError(EgoPriMoError, ValueError):
@@ -356,37 +364,6 @@ class TrainingData:
             text_visible=t(text_visible),
         )
         return Batch(t(x1), cond, t(masks["predict"]), padding, tuple(s.task for s in specs))
-
-
-def narrated_moments(texts: list[TextSegment]) -> list[tuple[float, float, tuple[str, ...]]]:
-    """Narrations grouped into moments, in time order: (start_s, end_s, paraphrases).
-    Narrations whose spans agree within SPAN_TOLERANCE_S describe the same moment."""
-    moments: list[tuple[float, float, list[str]]] = []
-    for seg in sorted(texts, key=lambda s: (s.start_s, s.end_s)):
-        for start, end, sentences in moments:
-            if abs(start - seg.start_s) <= SPAN_TOLERANCE_S and abs(end - seg.end_s) <= SPAN_TOLERANCE_S:
-                if seg.text not in sentences:
-                    sentences.append(seg.text)
-                break
-        else:
-            moments.append((seg.start_s, seg.end_s, [seg.text]))
-    return [(start, end, tuple(sentences)) for start, end, sentences in moments]
-
-
-def window_captions(texts: list[TextSegment]) -> tuple[str, ...]:
-    """Captions of a whole window: one moment's paraphrases as they are; several moments
-    told in time order, "A, then B, then C" (one caption per paraphrase of the
-    most-paraphrased moment, the others' paraphrases taken in turn)."""
-    moments = narrated_moments(texts)
-    if len(moments) <= 1:
-        return moments[0][2] if moments else ()
-    n = max(len(m[2]) for m in moments)
-    captions = []
-    for k in range(n):
-        told = [m[2][k % len(m[2])] for m in moments]
-        told = [t for i, t in enumerate(told) if i == 0 or t != told[i - 1]]  # "stand still, then stand still"
-        captions.append(", then ".join(told))
-    return tuple(dict.fromkeys(captions))
 
 
 def window_record(window: Window, clip: Clip, ego: np.ndarray | None, sentences: dict[str, int], path: str,

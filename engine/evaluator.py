@@ -50,8 +50,16 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm import tqdm
 
-from engine.data.clip import read_clip
-from engine.data.dataset import T_MAX, read_manifest, windows
+from engine.data.clip import Clip, read_clip
+from engine.data.dataset import (
+    MIN_SEGMENT_S,
+    T_MAX,
+    narrated_moments,
+    read_manifest,
+    slice_clip,
+    window_captions,
+    windows,
+)
 from engine.encoders.text import TextEncoder, TextEncoderConfig
 from engine.errors import EgoPriMoError, FileFormatError
 from engine.hml_features import HML_DIM, HML_FPS, hml263_from_joints
@@ -248,8 +256,24 @@ class EvaluatorSample:
 
     features: np.ndarray  # (n <= max_frames, 263) float32, 20 fps
     text_ids: tuple[int, ...]  # indices into EvaluatorData.sentences
-    caption_id: int  # the narration covering most of the window: its pair in the held-out metrics
+    caption_id: int  # its first caption: its pair in the held-out metrics
     source: str  # "clip path@start frame"
+
+
+def _captioned_spans(w: Clip) -> list[tuple[int, Clip, tuple[str, ...]]]:
+    """What a window teaches the evaluator, as for the generator (engine.batching): the whole
+    window with its narrations told in time order, and each narrated moment of at least
+    MIN_SEGMENT_S (shorter than the window) with its own narration. [(start frame, frames,
+    captions)]; none for a window without narrations."""
+    captions = window_captions(w.texts)
+    if not captions:
+        return []
+    spans = [(0, w, captions)]
+    for start_s, end_s, paraphrases in narrated_moments(w.texts):
+        a, b = max(round(start_s * w.fps), 0), min(round(end_s * w.fps) + 1, w.n_frames)
+        if b - a >= MIN_SEGMENT_S * w.fps and b - a < w.n_frames:
+            spans.append((a, slice_clip(w, a, b), paraphrases))
+    return spans
 
 
 @dataclass
@@ -286,15 +310,17 @@ class EvaluatorData:
                 path = manifest.clip_path(entry)
                 clip = read_clip(path, load_frames=False)
                 for window in windows(clip, T_MAX):
-                    w = window.clip
-                    if not w.texts or math.floor(w.duration_s * HML_FPS + 1e-9) < 1:
+                    for start, w, captions in _captioned_spans(window.clip):
+                        if math.floor(w.duration_s * HML_FPS + 1e-9) < 1:
+                            skipped += 1
+                            continue
+                        joints = joints_from_pose(w.pose_aa.astype(np.float64), w.trans.astype(np.float64))
+                        features = hml263_from_joints(joints, w.fps)[:max_frames].astype(np.float32)
+                        ids = tuple(sentence_ids.setdefault(text, len(sentence_ids)) for text in captions)
+                        samples.append(EvaluatorSample(features, ids, ids[0],
+                                                       f"{path}@{window.start_frame + start}"))
+                    if not window.clip.texts:
                         skipped += 1
-                        continue
-                    joints = joints_from_pose(w.pose_aa.astype(np.float64), w.trans.astype(np.float64))
-                    features = hml263_from_joints(joints, w.fps)[:max_frames].astype(np.float32)
-                    ids = tuple(sentence_ids.setdefault(s.text, len(sentence_ids)) for s in w.texts)
-                    longest = int(np.argmax([s.end_s - s.start_s for s in w.texts]))
-                    samples.append(EvaluatorSample(features, ids, ids[longest], f"{path}@{window.start_frame}"))
         sentences = list(sentence_ids)
         if not sentences:
             return cls(samples, [], np.zeros((0, 1, 384), np.float32), np.zeros((0, 1), bool),

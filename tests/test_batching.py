@@ -10,12 +10,18 @@ from engine.batching import (
     TrainingData,
     mixture_weights,
     parse_data_source,
-    narrated_moments,
     precompute_ego_features,
-    window_captions,
 )
 from engine.data.clip import TextSegment, write_clip
-from engine.data.dataset import Window, build_manifest, slice_clip, window_features, write_manifest
+from engine.data.dataset import (
+    Window,
+    build_manifest,
+    narrated_moments,
+    slice_clip,
+    window_captions,
+    window_features,
+    write_manifest,
+)
 from engine.encoders import FeatureCache
 from engine.model import ModelConfig
 

@@ -94,11 +94,12 @@ def test_trained_evaluator_retrieves_the_skill_of_its_text(trained, skill_clips)
     assert log[0] == "step,loss,samples_per_s,elapsed_s" and log[-1].startswith("150,") and len(log) == 16
     retrieval = json.loads(trained.retrieval_path.read_text())
     assert retrieval == trained.retrieval
-    assert retrieval["split"] == "test" and retrieval["n_motions"] == 4
-    assert retrieval["n_queries"] == 5  # the held-out jump clip has a second narration ("stand")
+    # 4 held-out windows, and the jump clip's two narrated moments ("jump", then "stand") as crops of their own
+    assert retrieval["split"] == "test" and retrieval["n_motions"] == 6
+    assert retrieval["n_queries"] == 6
     for key in ("R@1", "R@5", "R@10", "MedR", "R-precision top-1", "R-precision top-2", "R-precision top-3"):
         assert np.isfinite(retrieval[key])
-    assert retrieval["R@10"] == 1.0 and retrieval["r_precision_batch"] == 4  # fewer than 32 held-out windows
+    assert retrieval["R@10"] == 1.0 and retrieval["r_precision_batch"] == 6  # fewer than 32 held-out samples
 
 
 def test_save_load_round_trip_gives_identical_embeddings(tmp_path):

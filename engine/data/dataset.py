@@ -157,6 +157,10 @@ def slice_clip(clip: Clip, start: int, stop: int) -> Clip:
     return out
 
 
+MIN_SEGMENT_S = 1.0  # narrated moments shorter than this are not cropped (they still caption their window)
+SPAN_TOLERANCE_S = 0.05  # narrations whose spans agree this closely are paraphrases of one moment
+
+
 @dataclass(frozen=True)
 class Window:
     """Up to T_max frames of a clip and the padding mask that goes with them."""
@@ -197,6 +201,37 @@ def windows(clip: Clip, t_max: int = T_MAX, stride: int | None = None) -> list[W
         Window(slice_clip(clip, s, min(s + t_max, clip.n_frames)), s, t_max)
         for s in window_starts(clip.n_frames, t_max, stride)
     ]
+
+
+def narrated_moments(texts: list[TextSegment]) -> list[tuple[float, float, tuple[str, ...]]]:
+    """Narrations grouped into moments, in time order: (start_s, end_s, paraphrases).
+    Narrations whose spans agree within SPAN_TOLERANCE_S describe the same moment."""
+    moments: list[tuple[float, float, list[str]]] = []
+    for seg in sorted(texts, key=lambda s: (s.start_s, s.end_s)):
+        for start, end, sentences in moments:
+            if abs(start - seg.start_s) <= SPAN_TOLERANCE_S and abs(end - seg.end_s) <= SPAN_TOLERANCE_S:
+                if seg.text not in sentences:
+                    sentences.append(seg.text)
+                break
+        else:
+            moments.append((seg.start_s, seg.end_s, [seg.text]))
+    return [(start, end, tuple(sentences)) for start, end, sentences in moments]
+
+
+def window_captions(texts: list[TextSegment]) -> tuple[str, ...]:
+    """Captions of a whole window: one moment's paraphrases as they are; several moments
+    told in time order, "A, then B, then C" (one caption per paraphrase of the
+    most-paraphrased moment, the others' paraphrases taken in turn)."""
+    moments = narrated_moments(texts)
+    if len(moments) <= 1:
+        return moments[0][2] if moments else ()
+    n = max(len(m[2]) for m in moments)
+    captions = []
+    for k in range(n):
+        told = [m[2][k % len(m[2])] for m in moments]
+        told = [t for i, t in enumerate(told) if i == 0 or t != told[i - 1]]  # "stand still, then stand still"
+        captions.append(", then ".join(told))
+    return tuple(dict.fromkeys(captions))
 
 
 def pad_frames(x: np.ndarray, t_max: int, value: float = 0.0) -> np.ndarray:

@@ -454,6 +454,17 @@ class Retargeter:
                 task.mask.set_axises("x", "custom")
                 task.configure(f"self_collision:{point_frame}:{body[0]}", "soft", 0.0)
                 self.collision_tasks.append((task, point_frame, point_radius, body))
+        point_frames = tuple(dict.fromkeys(t[1] for t in self.collision_tasks))
+        body_frames = tuple(dict.fromkeys(t[3][0] for t in self.collision_tasks))
+        self._collision_geometry = {  # the pairs as arrays, for _update_self_collision
+            "point_frames": point_frames, "body_frames": body_frames,
+            "point_of_pair": np.array([point_frames.index(t[1]) for t in self.collision_tasks]),
+            "body_of_pair": np.array([body_frames.index(t[3][0]) for t in self.collision_tasks]),
+            "a": np.array([t[3][1] for t in self.collision_tasks], np.float64),
+            "b": np.array([t[3][2] for t in self.collision_tasks], np.float64),
+            "radii": np.array([t[2] + t[3][3] for t in self.collision_tasks], np.float64),
+        }
+        self._collision_active = np.zeros(len(self.collision_tasks), bool)
         self.posture = solver.add_joints_task()
         self.posture.set_joints({n: g1.STAND_JOINT_ANGLES_RAD.get(n, 0.0) for n in g1.JOINT_NAMES})
         self.posture.configure("posture", "soft", c.posture_weight)
@@ -564,27 +575,35 @@ class Retargeter:
 
     def _update_self_collision(self) -> float:
         """Aim each arm point within the margin of a body capsule out of it; returns the
-        smallest gap (m, negative: intersecting)."""
+        smallest gap (m, negative: intersecting). All pairs at once (numpy); only the pairs
+        that switch on or stay on touch their placo task."""
         c = self.config
-        smallest = np.inf
-        for task, point_frame, point_radius, (body_frame, a, b, body_radius) in self.collision_tasks:
-            p = self._T(point_frame)[:3, 3]
-            T_body = self._T(body_frame)
-            a_w = T_body[:3, :3] @ np.array(a) + T_body[:3, 3]
-            b_w = T_body[:3, :3] @ np.array(b) + T_body[:3, 3]
-            closest = _closest_on_segment(p, a_w, b_w)
-            away = p - closest
-            clearance = point_radius + body_radius + c.self_collision_margin_m
-            smallest = min(smallest, float(np.linalg.norm(away)) - point_radius - body_radius)
-            if np.linalg.norm(away) >= clearance:
+        g = self._collision_geometry
+        points = np.stack([self._T(frame)[:3, 3] for frame in g["point_frames"]])[g["point_of_pair"]]  # (P, 3)
+        bodies = [self._T(frame) for frame in g["body_frames"]]
+        R = np.stack([bodies[i][:3, :3] for i in g["body_of_pair"]])  # (P, 3, 3)
+        o = np.stack([bodies[i][:3, 3] for i in g["body_of_pair"]])  # (P, 3)
+        a_w = np.einsum("pij,pj->pi", R, g["a"]) + o
+        b_w = np.einsum("pij,pj->pi", R, g["b"]) + o
+        ab = b_w - a_w
+        s = np.clip(np.einsum("pi,pi->p", points - a_w, ab) / np.maximum(np.einsum("pi,pi->p", ab, ab), 1e-12), 0, 1)
+        closest = a_w + s[:, None] * ab
+        away = points - closest
+        distance = np.linalg.norm(away, axis=1)  # (P,)
+        gaps = distance - g["radii"]
+        active = distance < g["radii"] + c.self_collision_margin_m
+        for k in np.nonzero(active | self._collision_active)[0]:
+            task = self.collision_tasks[k][0]
+            if not active[k]:
                 task.configure(task.name, "soft", 0.0)
                 continue
-            n = _unit(away) if np.linalg.norm(away) > 1e-6 else T_body[:3, 0]
+            n = away[k] / distance[k] if distance[k] > 1e-6 else R[k][:, 0]
             task.mask.R_custom_world = _frame_from_left_up(np.cross(n, [0.0, 0.0, 1.0]) if abs(n[2]) < 0.99
                                                            else np.array([0.0, 1.0, 0.0]), n)[:, [2, 0, 1]].T
-            task.target_world = closest + n * clearance
+            task.target_world = closest[k] + n * (g["radii"][k] + c.self_collision_margin_m)
             task.configure(task.name, "soft", c.self_collision_weight)
-        return smallest
+        self._collision_active = active
+        return float(gaps.min())
 
     def _solve(self, iterations: int, frame_index: int | None) -> None:
         """`iterations` QP iterations, and up to config.self_collision_extra_iterations more

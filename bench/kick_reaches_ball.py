@@ -7,6 +7,11 @@ stream), generation (task gen: the first second of ego frames and the narration)
 with the clip's egocentric view and with text only (ego frames removed); for each, the
 closest approach (m) of the kicking toe (SMPL L_foot / R_foot) to the ball's centre.
 The data itself comes to 0 by construction (the contact moment is the closest approach).
+
+The ball lies 0.5-0.9 m ahead (the synthetic kick's range), which only the egocentric
+view shows: the script also reports how far the generated kick reaches (the kicking
+toe's largest forward distance from the first pelvis position, along the first heading)
+against how far the ball is, as a correlation over the clips, with and without the view.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ def main() -> int:
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", help="checkpoint folder (default: the shipped one)")
-    parser.add_argument("--clips", type=int, default=6)
+    parser.add_argument("--clips", type=int, default=12)
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance (default 1: none)")
@@ -42,18 +47,34 @@ def main() -> int:
         ball = np.array(clip.scene[contact.object_index].pos)
         toe = 10 if contact.joint == "left_foot" else 11
         prompt = clip.texts[0].text
-        errors = []
+        data_joints = joints_from_pose(clip.pose_aa, clip.trans)
+        origin, forward = data_joints[0, 0, :2], _forward(data_joints[0])
+        errors, reaches = [], []
         for given in (clip, clip.replace(ego_frames=None, ego_times_s=None)):
-            per_seed = [object_contact_error_m(joints_from_pose(m.pose_aa, m.trans), toe, ball) for m in (
+            made = [joints_from_pose(m.pose_aa, m.trans) for m in (
                 generate_motion(loaded, prompt, given, task="gen", steps=args.steps, seed=seed, guidance=args.guidance,
                                 text_encoder=text, image_encoder=image) for seed in range(args.seeds))]
-            errors.append(float(np.mean(per_seed)))
-        rows.append(errors)
-        print(f"clip {i:4d} {prompt[:45]:45s} with ego {errors[0]:.3f} m, text only {errors[1]:.3f} m", flush=True)
-    mean = np.mean(rows, axis=0)
+            errors.append(float(np.mean([object_contact_error_m(j, toe, ball) for j in made])))
+            reaches.append(float(np.mean([((j[:, toe, :2] - origin) @ forward).max() for j in made])))
+        ball_ahead = float((ball[:2] - origin) @ forward)
+        rows.append(errors + reaches + [ball_ahead])
+        print(f"clip {i:4d} {prompt[:40]:40s} ball {ball_ahead:.2f} m ahead; toe to ball: with ego {errors[0]:.3f} m, "
+              f"text only {errors[1]:.3f} m; kick reaches {reaches[0]:.2f} / {reaches[1]:.2f} m", flush=True)
+    rows = np.array(rows)
+    mean = rows.mean(axis=0)
     print(f"closest approach of the kicking toe to the ball, mean of {len(rows)} clips: with ego {mean[0]:.3f} m, "
           f"text only {mean[1]:.3f} m")
+    corr = [float(np.corrcoef(rows[:, k], rows[:, 4])[0, 1]) for k in (2, 3)]
+    print(f"correlation of the kick's reach with the ball's distance over {len(rows)} clips: with ego {corr[0]:.2f}, "
+          f"text only {corr[1]:.2f} (the data: 1.0)")
     return 0
+
+
+def _forward(joints_t: np.ndarray) -> np.ndarray:
+    """(2,) the body's forward direction on the floor (hips' across vector turned -90 degrees)."""
+    across = joints_t[1, :2] - joints_t[2, :2]  # right hip -> left hip
+    forward = np.array([across[1], -across[0]])
+    return forward / np.linalg.norm(forward)
 
 
 if __name__ == "__main__":

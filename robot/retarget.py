@@ -248,7 +248,7 @@ def _yaw_matrix(yaw_rad: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _yaw_of(R: np.ndarray) -> float:
+def yaw_of(R: np.ndarray) -> float:
     return float(np.arctan2(R[1, 0], R[0, 0]))
 
 
@@ -370,7 +370,7 @@ def _cross2(a, b) -> float:
     return float(a[0] * b[1] - a[1] * b[0])
 
 
-def _convex_hull_ccw(points: np.ndarray) -> np.ndarray:
+def convex_hull_ccw(points: np.ndarray) -> np.ndarray:
     """(N, 2) -> (M, 2) convex hull, counter-clockwise (Andrew's monotone chain)."""
     pts = sorted(map(tuple, np.round(points, 12)))
 
@@ -544,10 +544,10 @@ class Retargeter:
                 continue
             if self._pins[side] is None:  # touchdown: pin where the foot is (flat, on the floor)
                 if pin_to_targets:
-                    self._pins[side] = self._pin_at(positions[name][:2], _yaw_of(targets.rotations[name]))
+                    self._pins[side] = self._pin_at(positions[name][:2], yaw_of(targets.rotations[name]))
                 else:
                     T_now = self._T(FRAMES[name])
-                    self._pins[side] = self._pin_at(T_now[:2, 3], _yaw_of(T_now[:3, :3]))
+                    self._pins[side] = self._pin_at(T_now[:2, 3], yaw_of(T_now[:3, :3]))
             task.T_world_frame = self._pins[side]
             task.configure(name, "hard", 1.0, 1.0)
         self._update_com_polygon()
@@ -560,7 +560,7 @@ class Retargeter:
         centre, half = np.array(self.geometry.sole_centre_m), np.array(self.geometry.sole_half_m)
         corners = np.array([[sx, sy] for sx in (-1, 1) for sy in (-1, 1)]) * half[:2] + centre[:2]  # (4, 2)
         points = np.concatenate([corners @ T[:2, :2].T + T[:2, 3] for T in pins])
-        polygon = [p for p in _convex_hull_ccw(points)]
+        polygon = [p for p in convex_hull_ccw(points)]
         if self.com is None:
             self.com = self.solver.add_com_polygon_constraint(polygon, self.config.com_margin_m)
             self.com.configure("com", "hard", 1.0)

@@ -1,0 +1,773 @@
+"""Whole-body QP balance control of the simulated G1 with placo's DynamicsSolver (issue 7, stage 1).
+
+Every control tick (250 Hz by default: two 2 ms physics steps) the measured state
+(robot.sim.RobotState) is copied into a placo model and one dynamics QP is solved over
+joint accelerations and contact wrenches; its joint torques go to the motors. The QP
+is a sum of named tasks whose weights and gains all sit in `ControllerConfig`:
+
+    task          frame / quantity             target
+    left/right_foot   left_foot / right_foot   where the sole was at reset (planted), a planar
+                      (sole-centre frames)     contact (CoP rectangle, friction pyramid) while
+                                               the reference says the foot supports
+    com_xy        centre of mass, x y          capture-point (DCM) feedback: the ZMP the law asks
+                                               for is clamped to the support polygon
+    com_z         centre of mass, z            standing height + the reference's offset
+    torso         torso_link orientation       the reference's (upright by default)
+    posture       the 29 joints                the reference's joint angles (and rates)
+
+plus the URDF's torque limits and joint limits as hard constraints, MuJoCo's joint
+damping as a known force and its armature as rotor inertia.
+
+Safety:
+- a solve that fails (`success` False or non-finite torques) is retried once relaxed
+  (torque limits off, CoM and torso weights lowered, contacts only on feet that touch);
+  if that fails too the motors get PD + static gravity compensation toward the
+  reference. Every fallback is counted and said (logging and `last_message`);
+- a fall (trunk tilt or pelvis height past `ControllerConfig`'s thresholds, or
+  `fall_after_failures_s` of failed solves) is returned as a `FallEvent`; the controller
+  then only damps the joints until `reset` (`track` resets the simulation and goes on);
+- `estop()` holds the pose of that instant (PD + gravity compensation) until `release()`;
+- torques are clipped to the URDF efforts; a non-finite reference raises
+  `ControlReferenceError`, naming the field, and the previous reference stays.
+
+    sim = SimulatedG1(realtime=False)
+    ctrl = WholeBodyController()
+    ctrl.reset(sim.observe())
+    for _ in range(250):                                   # 1 s
+        ctrl.set_reference(q_ref_joints)                   # optional, per tick
+        sim.act(ctrl.step(sim.observe()))
+        sim.step(ctrl.config.physics_steps_per_tick)
+
+    result = track(sim, motion)                            # a retargeted RobotMotion, feet planted
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from engine import rotations as rot
+from engine.errors import EgoPriMoError
+from robot import g1
+from robot.robot_csv import RobotMotion
+from robot.sim import PDGains, RobotState, SimulatedG1
+from robot.retarget import convex_hull_ccw, yaw_of
+
+log = logging.getLogger(__name__)
+
+SIDES = ("left", "right")
+SOLE_FRAMES = ("left_foot", "right_foot")  # added to the URDF text at the sole centres
+SOLE_IN_ANKLE_M = (0.0383, 0.0, -0.0354)  # sole centre (bottom face of g1.sole_box) in *_ankle_roll_link
+GRAVITY_M_S2 = 9.81
+KEYPOINT_FRAMES = ("left_knee_link", "right_knee_link", "left_elbow_link", "right_elbow_link",
+                   "left_wrist_yaw_link", "right_wrist_yaw_link", "head_link")
+
+
+class ControlReferenceError(EgoPriMoError, ValueError):
+    """A reference given to the controller is unusable (wrong shape or non-finite); names
+    the field. The controller keeps the previous reference."""
+
+    def __init__(self, field_name: str, problem: str):
+        self.field = field_name
+        super().__init__(f"controller reference field '{field_name}': {problem}; the previous reference is kept")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Every weight, gain and threshold of the balance controller (units in the names;
+    weights are soft-task weights of placo's QP, gains kp in 1/s^2, kd in 1/s)."""
+
+    physics_steps_per_tick: int = 2  # 2 x 2 ms = 4 ms: 250 Hz control
+    # feet: soft frame tasks on the sole frames + planar contacts
+    foot_priority: str = "soft"
+    foot_position_weight: float = 1e3
+    foot_orientation_weight: float = 1e3
+    swing_foot_weight: float = 1e2  # a foot whose contact is off (no stepping in stage 1)
+    foot_kp: float = 1000.0
+    sole_length_m: float = 0.18  # CoP rectangle (the sole box is 0.208 x 0.0756 m)
+    sole_width_m: float = 0.065
+    friction_coefficient: float = 0.8  # the floor's is 1.0
+    contact_moment_weight: float = 1e-3
+    # centre of mass
+    com_priority: str = "soft"
+    com_xy_weight: float = 10.0
+    com_z_weight: float = 10.0
+    com_z_kp: float = 100.0
+    dcm_gain_1_s: float = 20.0  # capture-point law: d(xi)/dt = -k (xi - xi_ref)
+    support_margin_m: float = 0.02  # the commanded ZMP and the CoM target stay this far inside the soles
+    com_z_offset_range_m: tuple[float, float] = (-0.25, 0.05)  # the reference's CoM height offset is clipped to this
+    # torso and posture
+    torso_weight: float = 1.0
+    torso_kp: float = 100.0
+    posture_priority: str = "soft"
+    posture_weight: float = 1e-2
+    posture_kp: float = 50.0
+    torque_cost: float = 1e-3
+    # relaxed re-solve and PD fallback
+    relaxed_weight_scale: float = 0.1  # CoM and torso weights in the relaxed re-solve
+    fallback_gains: PDGains = field(default_factory=PDGains)
+    fall_after_failures_s: float = 0.05  # this long of consecutive failed solves is a fall
+    # fall detection
+    max_trunk_tilt_deg: float = 60.0  # pelvis z axis from the world z (bend_down tilts the pelvis 45 deg)
+    min_pelvis_height_m: float = 0.45
+    fallen_damping_nm_s_per_rad: float = 2.0  # after a fall, until reset: damping only
+
+    def __post_init__(self):
+        for name in ("foot_priority", "com_priority", "posture_priority"):
+            if getattr(self, name) not in ("soft", "hard"):
+                raise ValueError(f"ControllerConfig.{name} must be 'soft' or 'hard', got {getattr(self, name)!r}")
+        if self.physics_steps_per_tick < 1:
+            raise ValueError(f"ControllerConfig.physics_steps_per_tick must be >= 1, got {self.physics_steps_per_tick}")
+        positive = ("foot_position_weight", "foot_orientation_weight", "swing_foot_weight", "sole_length_m",
+                    "sole_width_m", "friction_coefficient", "com_xy_weight", "com_z_weight", "com_z_kp",
+                    "dcm_gain_1_s", "torso_weight", "torso_kp", "posture_weight", "posture_kp",
+                    "max_trunk_tilt_deg", "min_pelvis_height_m", "fall_after_failures_s")
+        bad = {n: getattr(self, n) for n in positive if not (math.isfinite(getattr(self, n)) and getattr(self, n) > 0)}
+        if bad:
+            raise ValueError(f"ControllerConfig: these must be positive finite numbers: {bad}")
+        if 2 * self.support_margin_m >= self.sole_width_m:
+            raise ValueError(f"ControllerConfig.support_margin_m {self.support_margin_m} m leaves nothing of a "
+                             f"{self.sole_width_m} m wide sole")
+
+    @property
+    def control_dt_s(self) -> float:
+        return self.physics_steps_per_tick * g1.TIMESTEP_S
+
+
+@dataclass(frozen=True)
+class FallEvent:
+    """The robot fell at `time_s`: why (`reason`), with the trunk tilt (deg) and pelvis height (m)."""
+
+    time_s: float
+    reason: str
+    trunk_tilt_deg: float
+    pelvis_height_m: float
+
+
+def trunk_tilt_deg(base_quat_wxyz: np.ndarray) -> float:
+    """Angle (deg) between the pelvis z axis and the world z axis."""
+    R_world_pelvis = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(base_quat_wxyz, float)))
+    return float(np.degrees(np.arccos(np.clip(R_world_pelvis[2, 2], -1.0, 1.0))))
+
+
+@dataclass(frozen=True)
+class FallDetector:
+    """A fall is a trunk tilt (pelvis z axis vs world z) over `max_tilt_deg` or a pelvis
+    lower than `min_pelvis_height_m`."""
+
+    max_tilt_deg: float = 45.0
+    min_pelvis_height_m: float = 0.45
+
+    def check(self, state: RobotState) -> FallEvent | None:
+        tilt_deg = trunk_tilt_deg(state.base_quat_wxyz)
+        height_m = float(state.base_pos_m[2])
+        reasons = []
+        if tilt_deg > self.max_tilt_deg:
+            reasons.append(f"trunk tilt {tilt_deg:.0f} deg > {self.max_tilt_deg:.0f} deg")
+        if height_m < self.min_pelvis_height_m:
+            reasons.append(f"pelvis height {height_m:.2f} m < {self.min_pelvis_height_m:.2f} m")
+        if not reasons:
+            return None
+        return FallEvent(float(state.time_s), "; ".join(reasons), tilt_deg, height_m)
+
+
+# ----------------------------------------------------------------------------- the placo model
+
+
+def g1_urdf_with_soles() -> tuple[str, str]:
+    """(URDF folder, URDF text) of the G1 with absolute mesh paths and fixed frames
+    `left_foot` / `right_foot` at the sole centres (z up), for the planar contacts."""
+    urdf = g1.g1_urdf_path()
+    text = urdf.read_text().replace(g1.MESH_URI_PREFIX, f"{g1.g1_mesh_dir(urdf)}/")
+    x, y, z = SOLE_IN_ANKLE_M
+    extra = "".join(
+        f'<link name="{side}_foot"/><joint name="{side}_foot_fixed" type="fixed">'
+        f'<origin xyz="{x} {y} {z}" rpy="0 0 0"/><parent link="{side}_ankle_roll_link"/>'
+        f'<child link="{side}_foot"/></joint>\n' for side in SIDES)
+    return str(urdf.parent), text.replace("</robot>", extra + "</robot>")
+
+
+@lru_cache(maxsize=1)
+def _urdf() -> tuple[str, str]:
+    return g1_urdf_with_soles()
+
+
+def load_g1_placo_with_soles():
+    """A placo RobotWrapper of the G1 with sole frames and MuJoCo's armature as rotor inertia."""
+    import placo
+
+    root, text = _urdf()
+    robot = placo.RobotWrapper(root, placo.Flags.ignore_collisions, text)
+    names = tuple(robot.joint_names())
+    if names != g1.JOINT_NAMES:
+        raise g1.G1AssetsNotFoundError(f"placo reads joints {names}, expected robot.g1.JOINT_NAMES")
+    for name in g1.JOINT_NAMES:
+        robot.set_rotor_inertia(name, g1.ARMATURE_KG_M2)
+    return robot
+
+
+def _rot_z(yaw_rad: float) -> np.ndarray:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _clamp_to_polygon(p: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """The point of the convex CCW `polygon` (K, 2) nearest to `p` (2,) (p itself if inside)."""
+    edges = np.roll(polygon, -1, axis=0) - polygon  # (K, 2)
+    rel = p - polygon
+    if np.all(edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0):
+        return p
+    t = np.clip(np.sum(rel * edges, axis=1) / np.maximum(np.sum(edges * edges, axis=1), 1e-12), 0.0, 1.0)
+    candidates = polygon + t[:, None] * edges  # (K, 2)
+    return candidates[np.argmin(np.linalg.norm(candidates - p, axis=1))]
+
+
+# ----------------------------------------------------------------------------- the controller
+
+
+@dataclass
+class ControllerTasks:
+    """The named tasks and contacts of the QP (placo objects)."""
+
+    feet: dict  # side -> DynamicsFrameTask on the sole frame
+    contacts: dict  # side -> Contact6D (planar)
+    com_xy: object
+    com_z: object
+    torso: object
+    posture: object
+
+
+@dataclass
+class ControllerStats:
+    """Counters since construction (not cleared by reset)."""
+
+    ticks: int = 0
+    qp_failures: int = 0  # ticks whose first solve failed
+    relaxed_solves: int = 0  # ... of which the relaxed re-solve succeeded
+    pd_fallbacks: int = 0  # ... of which the PD + gravity fallback drove the motors
+    falls: int = 0
+    solve_times_s: list = field(default_factory=list)
+
+
+class WholeBodyController:
+    """placo DynamicsSolver balance controller for the G1; see the module docstring.
+
+    reset(state) captures the feet and the standing CoM; set_reference(...) sets what to
+    track; step(state) -> (29,) torques N m (JOINT_NAMES order, within the URDF efforts).
+    `fall` is the FallEvent once fallen (None otherwise); `last_message` says what the
+    last fallback did."""
+
+    def __init__(self, config: ControllerConfig = ControllerConfig()):
+        import placo
+
+        self._placo = placo
+        self.config = config
+        self.robot = load_g1_placo_with_soles()
+        self._q_idx = np.array([self.robot.get_joint_offset(n) for n in g1.JOINT_NAMES])
+        self._v_idx = np.array([self.robot.get_joint_v_offset(n) for n in g1.JOINT_NAMES])
+        self.torque_limits_nm = np.asarray(self.robot.model.effortLimit)[self._v_idx].copy()  # (29,)
+        self._joint_limits = np.array([self.robot.get_joint_limits(n) for n in g1.JOINT_NAMES])  # (29, 2)
+        self.stand_joint_pos_rad = np.array([g1.STAND_JOINT_ANGLES_RAD.get(n, 0.0) for n in g1.JOINT_NAMES])
+        self.fall_detector = FallDetector(config.max_trunk_tilt_deg, config.min_pelvis_height_m)
+        self.stats = ControllerStats()
+        self.last_message = ""
+        self._extra_force = np.zeros(self.robot.model.nv)
+        self._build_solver()
+        self._q_ref = self.stand_joint_pos_rad.copy()
+        self._qd_ref = np.zeros(len(g1.JOINT_NAMES))
+        self._com_offset = np.zeros(3)
+        self._R_world_torso_ref = np.eye(3)
+        self._contacts_ref = (True, True)
+        self._last_tau = np.zeros(len(g1.JOINT_NAMES))
+        self._last_qp_tau: np.ndarray | None = None
+        self._hold_q: np.ndarray | None = None
+        self._failure_run = 0
+        self.fall: FallEvent | None = None
+        self.com_stand_m = np.zeros(3)
+        self.T_world_sole_start: dict[str, np.ndarray] = {}
+
+    # -- the QP, built once from named tasks
+    def _build_solver(self) -> None:
+        c, placo = self.config, self._placo
+        self.robot.update_kinematics()
+        s = self.solver = placo.DynamicsSolver(self.robot)
+        s.dt = c.control_dt_s
+        s.mask_fbase(False)
+        s.enable_torque_limits(True)
+        s.enable_joint_limits(True)
+        s.enable_velocity_limits(False)
+        s.torque_cost = c.torque_cost
+        s.gravity_only = False
+        feet, contacts = {}, {}
+        for side, frame in zip(SIDES, SOLE_FRAMES):
+            task = s.add_frame_task(frame, self.robot.get_T_world_frame(frame))
+            task.configure(f"{side}_foot", c.foot_priority, c.foot_position_weight, c.foot_orientation_weight)
+            task.position().kp = task.orientation().kp = c.foot_kp
+            contact = s.add_planar_contact(task)
+            contact.length, contact.width, contact.mu = c.sole_length_m, c.sole_width_m, c.friction_coefficient
+            contact.weight_moments, contact.weight_forces, contact.weight_tangentials = c.contact_moment_weight, 0.0, 0.0
+            feet[side], contacts[side] = task, contact
+        com_xy = s.add_com_task(self.robot.com_world())
+        com_xy.mask.set_axises("xy", "task")
+        com_xy.configure("com_xy", c.com_priority, c.com_xy_weight)
+        com_xy.kp, com_xy.kd = 0.0, 0.0  # the DCM law is the feed-forward acceleration
+        com_z = s.add_com_task(self.robot.com_world())
+        com_z.mask.set_axises("z", "task")
+        com_z.configure("com_z", c.com_priority, c.com_z_weight)
+        com_z.kp = c.com_z_kp
+        torso = s.add_orientation_task("torso_link", np.eye(3))
+        torso.configure("torso", "soft", c.torso_weight)
+        torso.kp = c.torso_kp
+        posture = s.add_joints_task()
+        posture.set_joints({n: g1.STAND_JOINT_ANGLES_RAD.get(n, 0.0) for n in g1.JOINT_NAMES})
+        posture.configure("posture", c.posture_priority, c.posture_weight)
+        posture.kp = c.posture_kp
+        self.tasks = ControllerTasks(feet, contacts, com_xy, com_z, torso, posture)
+
+    # -- state
+    def _load_state(self, state: RobotState) -> None:
+        """Copy a RobotState (world-frame velocities) into placo's q, qd (local base velocities)."""
+        q, qd = self.robot.state.q.copy(), self.robot.state.qd.copy()
+        w, x, y, z = state.base_quat_wxyz
+        R_world_pelvis = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(state.base_quat_wxyz, float)))
+        q[0:3] = state.base_pos_m
+        q[3:7] = (x, y, z, w)  # placo/pinocchio: quat xyzw
+        qd[0:3] = R_world_pelvis.T @ state.base_lin_vel_m_s
+        qd[3:6] = R_world_pelvis.T @ state.base_ang_vel_rad_s
+        q[self._q_idx] = state.joint_pos_rad
+        qd[self._v_idx] = state.joint_vel_rad_s
+        self.robot.state.q, self.robot.state.qd = q, qd
+        self.robot.update_kinematics()
+
+    def reset(self, state: RobotState) -> None:
+        """Start from `state`: the feet are planted where they are (flattened, on z = 0),
+        the CoM target is the measured CoM, the reference is the current pose; clears
+        estop and fall."""
+        self._load_state(state)
+        for side, frame in zip(SIDES, SOLE_FRAMES):
+            T = self._placo.flatten_on_floor(self.robot.get_T_world_frame(frame))
+            T[2, 3] = 0.0
+            self.T_world_sole_start[side] = T
+            self.tasks.feet[side].T_world_frame = T
+            self.tasks.contacts[side].active = True
+        self.com_stand_m = self.robot.com_world().copy()
+        self._q_ref = np.clip(np.asarray(state.joint_pos_rad, float), *self._joint_limits.T)
+        self._qd_ref = np.zeros(len(g1.JOINT_NAMES))
+        self._com_offset = np.zeros(3)
+        yaw = yaw_of(self.robot.get_T_world_frame("pelvis")[:3, :3])
+        self._R_world_torso_ref = _rot_z(yaw)
+        self._contacts_ref = (True, True)
+        self._last_tau = np.zeros(len(g1.JOINT_NAMES))
+        self._last_qp_tau: np.ndarray | None = None  # the last successful solve's torques
+        self._hold_q = None
+        self._failure_run = 0
+        self.fall = None
+
+    # -- the reference
+    def set_reference(self, q_ref_joints: np.ndarray, qd_ref_joints: np.ndarray | None = None,
+                      com_offset_m: np.ndarray | None = None, R_world_torso: np.ndarray | None = None,
+                      contacts: Sequence[bool] = (True, True)) -> None:
+        """What to track from the next step on. q_ref_joints: (29,) rad, JOINT_NAMES order
+        (clipped to the joint limits); qd_ref_joints: (29,) rad/s (default 0);
+        com_offset_m: (3,) CoM target minus the standing CoM of `reset` (world; z clipped to
+        `com_z_offset_range_m`, xy clamped inside the support polygon); R_world_torso:
+        (3, 3) torso orientation (default upright, the heading at reset); contacts:
+        (left, right) feet in support (a foot whose contact is off keeps its task, lighter;
+        its contact comes back on only once it touches). Raises ControlReferenceError,
+        naming the field, on a wrong shape or a non-finite value; the previous reference stays."""
+        n = len(g1.JOINT_NAMES)
+        fields = {"q_ref_joints": (q_ref_joints, (n,)), "qd_ref_joints": (qd_ref_joints, (n,)),
+                  "com_offset_m": (com_offset_m, (3,)), "R_world_torso": (R_world_torso, (3, 3))}
+        checked = {}
+        for name, (value, shape) in fields.items():
+            if value is None:
+                checked[name] = None
+                continue
+            array = np.asarray(value, dtype=float)
+            if array.shape != shape:
+                raise ControlReferenceError(name, f"must have shape {shape}, got {array.shape}")
+            bad = np.flatnonzero(~np.isfinite(array))
+            if bad.size:
+                where = (", ".join(f"{g1.JOINT_NAMES[i]} (index {i}) = {array[i]}" for i in bad[:5])
+                         if shape == (n,) else f"flat indices {bad.tolist()}")
+                raise ControlReferenceError(name, f"non-finite values at {where}")
+            checked[name] = array
+        contacts = tuple(bool(c) for c in contacts)
+        if len(contacts) != 2:
+            raise ControlReferenceError("contacts", f"must be (left, right), got {contacts}")
+        if not any(contacts):
+            raise ControlReferenceError("contacts", "at least one foot must support (stage 1 has no flight)")
+        self._q_ref = np.clip(checked["q_ref_joints"], *self._joint_limits.T)
+        self._qd_ref = checked["qd_ref_joints"] if checked["qd_ref_joints"] is not None else np.zeros(n)
+        self._com_offset = checked["com_offset_m"] if checked["com_offset_m"] is not None else np.zeros(3)
+        if checked["R_world_torso"] is not None:
+            self._R_world_torso_ref = checked["R_world_torso"]
+        self._contacts_ref = contacts
+
+    # -- safety
+    def estop(self) -> None:
+        """Hold the current pose (PD + the last QP torque as gravity feed-forward) until `release()`."""
+        self._hold_q = np.asarray(self.robot.state.q[self._q_idx], float).copy()
+        self.last_message = "e-stop: holding the pose"
+        log.warning(self.last_message)
+
+    def release(self) -> None:
+        """Leave the e-stop; the QP takes over again from the next step."""
+        self._hold_q = None
+
+    @property
+    def estopped(self) -> bool:
+        return self._hold_q is not None
+
+    # -- the control tick
+    def step(self, state: RobotState) -> np.ndarray:
+        """One control tick: (29,) torques N m, JOINT_NAMES order, finite and within the URDF efforts."""
+        c = self.config
+        self._load_state(state)
+        self.stats.ticks += 1
+        qd_joints = np.asarray(state.joint_vel_rad_s, float)
+        if self.fall is None:
+            self.fall = self.fall_detector.check(state)
+            if self.fall is not None:
+                self._report_fall()
+        if self.fall is not None:
+            return self._finish(-c.fallen_damping_nm_s_per_rad * qd_joints)
+        if self._hold_q is not None:
+            return self._finish(self._pd_gravity(self._hold_q, state))
+        self._update_targets(state)
+        self._extra_force[6:] = g1.DAMPING_NM_S_PER_RAD * self.robot.state.qd[6:]
+        self.solver.extra_force = self._extra_force
+        t0 = time.perf_counter()
+        tau = self._solve()
+        self.stats.solve_times_s.append(time.perf_counter() - t0)
+        if tau is not None:
+            self._failure_run = 0
+            self._last_qp_tau = np.clip(tau, -self.torque_limits_nm, self.torque_limits_nm)
+            return self._finish(tau)
+        self.stats.qp_failures += 1
+        self._failure_run += 1
+        tau = self._relaxed_solve(state)
+        if tau is not None:
+            self.stats.relaxed_solves += 1
+            self.last_message = f"t={state.time_s:.3f} s: QP infeasible, the relaxed re-solve drove the motors"
+        else:
+            self.stats.pd_fallbacks += 1
+            tau = self._pd_gravity(self._q_ref, state)
+            self.last_message = (f"t={state.time_s:.3f} s: QP and relaxed QP infeasible, PD + gravity "
+                                 "compensation toward the reference drove the motors")
+        log.warning(self.last_message)
+        if self._failure_run * c.control_dt_s >= c.fall_after_failures_s:
+            self.fall = FallEvent(float(state.time_s), f"{self._failure_run} consecutive failed solves",
+                                  *self._tilt_height(state))
+            self._report_fall()
+        return self._finish(tau)
+
+    def _update_targets(self, state: RobotState) -> None:
+        c, t = self.config, self.tasks
+        feet_down = state.foot_contact
+        active = []
+        for i, side in enumerate(SIDES):
+            contact = t.contacts[side]
+            # a contact switches on at measured touchdown, never on the clock
+            contact.active = self._contacts_ref[i] and (contact.active or bool(feet_down[i]))
+            w_pos, w_ori = ((c.foot_position_weight, c.foot_orientation_weight) if contact.active
+                            else (c.swing_foot_weight, c.swing_foot_weight))
+            t.feet[side].configure(f"{side}_foot", c.foot_priority, w_pos, w_ori)
+            active.append(contact.active)
+        if not any(active):  # never leave the QP without support while the robot stands
+            for side in SIDES:
+                t.contacts[side].active = True
+        polygon = self._support_polygon(margin_m=c.support_margin_m)
+        com = self.robot.com_world()
+        dcom = self.robot.com_jacobian() @ self.robot.state.qd
+        offset_z = float(np.clip(self._com_offset[2], *c.com_z_offset_range_m))
+        com_ref = self.com_stand_m + np.array([self._com_offset[0], self._com_offset[1], offset_z])
+        com_ref[:2] = _clamp_to_polygon(com_ref[:2], polygon)
+        omega = math.sqrt(GRAVITY_M_S2 / max(com[2], 0.2))
+        dcm = com[:2] + dcom[:2] / omega
+        zmp = _clamp_to_polygon(dcm + (c.dcm_gain_1_s / omega) * (dcm - com_ref[:2]), polygon)
+        t.com_xy.target_world = com
+        t.com_xy.dtarget_world = dcom
+        t.com_xy.ddtarget_world = np.array([*(omega ** 2 * (com[:2] - zmp)), 0.0])
+        t.com_z.target_world = com_ref
+        t.com_z.dtarget_world = np.zeros(3)
+        t.torso.R_world_frame = self._R_world_torso_ref
+        for name, q, qd in zip(g1.JOINT_NAMES, self._q_ref, self._qd_ref):
+            t.posture.set_joint(name, float(q), float(qd), 0.0)
+
+    def _support_polygon(self, margin_m: float) -> np.ndarray:
+        """(K, 2) CCW hull of the active soles' CoP rectangles, shrunk by margin_m."""
+        c = self.config
+        half = np.array([c.sole_length_m / 2 - margin_m, c.sole_width_m / 2 - margin_m])
+        corners = []
+        for side, frame in zip(SIDES, SOLE_FRAMES):
+            if not self.tasks.contacts[side].active:
+                continue
+            T = self.robot.get_T_world_frame(frame)
+            for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
+                corners.append((T[:3, :3] @ np.array([sx * half[0], sy * half[1], 0.0]) + T[:3, 3])[:2])
+        return convex_hull_ccw(np.array(corners))
+
+    def _solve(self) -> np.ndarray | None:
+        try:
+            res = self.solver.solve(False)
+        except RuntimeError as error:  # placo raises on some degenerate problems
+            self.last_message = f"QP raised: {error}"
+            return None
+        if not res.success:
+            return None
+        tau = np.asarray(res.tau)[self._v_idx]
+        return tau if np.all(np.isfinite(tau)) else None
+
+    def _relaxed_solve(self, state: RobotState) -> np.ndarray | None:
+        """Soft everything, lighter CoM and torso, no torque limits (the result is clipped),
+        contacts only on feet that touch; the tasks are restored afterwards."""
+        c, t = self.config, self.tasks
+        k = c.relaxed_weight_scale
+        was_active = {side: t.contacts[side].active for side in SIDES}
+        for i, side in enumerate(SIDES):
+            t.contacts[side].active = was_active[side] and bool(state.foot_contact[i])
+            t.feet[side].configure(f"{side}_foot", "soft", c.foot_position_weight, c.foot_orientation_weight)
+        t.com_xy.configure("com_xy", "soft", k * c.com_xy_weight)
+        t.com_z.configure("com_z", "soft", k * c.com_z_weight)
+        t.torso.configure("torso", "soft", k * c.torso_weight)
+        t.posture.configure("posture", "soft", c.posture_weight)
+        self.solver.enable_torque_limits(False)
+        try:
+            return self._solve()
+        finally:
+            self.solver.enable_torque_limits(True)
+            for side in SIDES:
+                t.contacts[side].active = was_active[side]
+                t.feet[side].configure(f"{side}_foot", c.foot_priority, c.foot_position_weight,
+                                       c.foot_orientation_weight)
+            t.com_xy.configure("com_xy", c.com_priority, c.com_xy_weight)
+            t.com_z.configure("com_z", c.com_priority, c.com_z_weight)
+            t.torso.configure("torso", "soft", c.torso_weight)
+            t.posture.configure("posture", c.posture_priority, c.posture_weight)
+
+    def _pd_gravity(self, q_target: np.ndarray, state: RobotState) -> np.ndarray:
+        """PD toward q_target (config.fallback_gains) + a gravity feed-forward: the last
+        successful QP torque (it balanced the robot on its actual support), or, before any,
+        static gravity compensation on the one foot in contact (none with two: the static
+        model would put all the weight on one foot)."""
+        gains = self.config.fallback_gains
+        if self._last_qp_tau is not None:
+            feed_forward = self._last_qp_tau
+        elif sum(state.foot_contact) == 1:
+            support = SOLE_FRAMES[int(state.foot_contact[1])]
+            feed_forward = np.asarray(self.robot.static_gravity_compensation_torques(support))[self._v_idx]
+        else:
+            feed_forward = np.zeros(len(g1.JOINT_NAMES))
+        tau = (gains.kp() * (q_target - np.asarray(state.joint_pos_rad, float))
+               - gains.kd() * np.asarray(state.joint_vel_rad_s, float) + feed_forward)
+        return tau if np.all(np.isfinite(tau)) else self._last_tau
+
+    def _finish(self, tau: np.ndarray) -> np.ndarray:
+        tau = np.clip(np.nan_to_num(np.asarray(tau, float), nan=0.0), -self.torque_limits_nm, self.torque_limits_nm)
+        self._last_tau = tau
+        return tau.copy()
+
+    def _tilt_height(self, state: RobotState) -> tuple[float, float]:
+        return trunk_tilt_deg(state.base_quat_wxyz), float(state.base_pos_m[2])
+
+    def _report_fall(self) -> None:
+        self.stats.falls += 1
+        self.last_message = f"fall at t={self.fall.time_s:.3f} s: {self.fall.reason}; damping only until reset"
+        log.warning(self.last_message)
+
+    # -- measurements
+    def sole_positions_m(self) -> dict[str, np.ndarray]:
+        """World position of each sole centre at the last loaded state."""
+        return {side: self.robot.get_T_world_frame(frame)[:3, 3].copy() for side, frame in zip(SIDES, SOLE_FRAMES)}
+
+
+# ----------------------------------------------------------------------------- closed-loop tracking
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """What `track` measured. Per control tick: joint_error_rad (mean |q - q_ref| over the
+    29 joints), keypoint_error_m (mean distance of KEYPOINT_FRAMES to the reference's,
+    the reference moved onto the robot's start pose), pelvis_height_m. Summary: foot slip
+    (largest horizontal drift of a planted sole, m), falls, QP failures (first solves),
+    relaxed solves, PD fallbacks, solve time median (ms), real-time factor (simulated s
+    per wall s)."""
+
+    time_s: np.ndarray  # (N,)
+    joint_error_rad: np.ndarray  # (N,)
+    keypoint_error_m: np.ndarray  # (N,)
+    pelvis_height_m: np.ndarray  # (N,)
+    foot_slip_m: float
+    falls: int
+    fall_events: tuple[FallEvent, ...]
+    qp_failures: int
+    relaxed_solves: int
+    pd_fallbacks: int
+    solve_time_median_ms: float
+    real_time_factor: float
+
+    def row(self) -> dict[str, float | int]:
+        """The summary as a table row."""
+        return {"joint err (rad)": float(np.mean(self.joint_error_rad)),
+                "keypoint err (cm)": 100 * float(np.mean(self.keypoint_error_m)),
+                "min pelvis z (m)": float(np.min(self.pelvis_height_m)),
+                "foot slip (cm)": 100 * self.foot_slip_m, "falls": self.falls, "QP failures": self.qp_failures,
+                "solve median (ms)": self.solve_time_median_ms, "real-time factor": self.real_time_factor}
+
+
+class _Reference:
+    """A RobotMotion as per-frame controller references, moved onto the robot's start
+    (yaw and xy of the first pelvis), with the reference CoM and keypoints by FK."""
+
+    def __init__(self, motion: RobotMotion, R_world_pelvis0: np.ndarray, p_world_pelvis0: np.ndarray):
+        robot = load_g1_placo_with_soles()
+        q_idx = np.array([robot.get_joint_offset(n) for n in g1.JOINT_NAMES])
+        quats = np.asarray(motion.root_quat_wxyz, float)
+        R_ref0 = np.asarray(rot.quat_wxyz_to_matrix(quats[0]))
+        R_align = _rot_z(yaw_of(R_world_pelvis0) - yaw_of(R_ref0))  # reference world -> sim world
+        root = np.asarray(motion.root_pos, float)
+        n = motion.n_frames
+        self.fps = float(motion.fps)
+        self.joint_pos = np.asarray(motion.joint_pos, float)  # (T, 29)
+        self.joint_vel = np.gradient(self.joint_pos, axis=0) * self.fps if n > 1 else np.zeros_like(self.joint_pos)
+        self.contacts = np.asarray(motion.contacts, bool)  # (T, 2)
+        self.com = np.zeros((n, 3))
+        self.R_world_torso = np.zeros((n, 3, 3))
+        self.keypoints = np.zeros((n, len(KEYPOINT_FRAMES), 3))
+        for k in range(n):
+            q = robot.state.q.copy()
+            q[0:3] = R_align @ (root[k] - root[0]) + np.array([p_world_pelvis0[0], p_world_pelvis0[1], root[0, 2]])
+            w, x, y, z = rot.matrix_to_quat_wxyz(R_align @ np.asarray(rot.quat_wxyz_to_matrix(quats[k])))
+            q[3:7] = (x, y, z, w)
+            q[q_idx] = self.joint_pos[k]
+            robot.state.q = q
+            robot.update_kinematics()
+            self.com[k] = robot.com_world()
+            self.R_world_torso[k] = robot.get_T_world_frame("torso_link")[:3, :3]
+            self.keypoints[k] = [robot.get_T_world_frame(f)[:3, 3] for f in KEYPOINT_FRAMES]
+        self.duration_s = (n - 1) / self.fps
+
+    def at(self, t_s: float) -> tuple[int, float]:
+        """(frame index, fraction to the next) at time t_s (clamped to the motion)."""
+        u = min(max(t_s * self.fps, 0.0), len(self.joint_pos) - 1.0)
+        k = min(int(u), len(self.joint_pos) - 2) if len(self.joint_pos) > 1 else 0
+        return k, (u - k) if len(self.joint_pos) > 1 else 0.0
+
+    def lerp(self, array: np.ndarray, t_s: float) -> np.ndarray:
+        k, a = self.at(t_s)
+        return array[k] if len(array) == 1 else (1 - a) * array[k] + a * array[k + 1]
+
+
+def _blend_rotation(R_a: np.ndarray, R_b: np.ndarray, alpha: float) -> np.ndarray:
+    """R_a turned toward R_b by the fraction alpha of the relative rotation."""
+    if alpha >= 1.0:
+        return R_b
+    axis_angle = np.asarray(rot.matrix_to_axis_angle(R_a.T @ R_b))
+    return R_a @ np.asarray(rot.axis_angle_to_matrix(alpha * axis_angle))
+
+
+def stand_motion(sim: SimulatedG1, duration_s: float, fps: float = 50.0) -> RobotMotion:
+    """The `stand` keyframe held for duration_s, as a RobotMotion (both feet planted)."""
+    n = max(2, int(round(duration_s * fps)) + 1)
+    sim.reset()
+    state = sim.observe()
+    return RobotMotion(fps=fps, root_pos=np.repeat(state.base_pos_m[None], n, 0),
+                       root_quat_wxyz=np.repeat(state.base_quat_wxyz[None], n, 0),
+                       joint_pos=np.repeat(sim.stand_joint_pos_rad[None], n, 0), contacts=np.ones((n, 2), bool))
+
+
+def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController | None = None,
+          ramp_in_s: float = 0.5, follow_contacts: bool = False, com_xy_from_reference: bool = False,
+          on_tick: Callable[[SimulatedG1, float], None] | None = None, progress: bool = False) -> TrackResult:
+    """Run the closed loop (sim.step(physics_steps_per_tick) per tick, 250 Hz by default)
+    over a retargeted `motion`, from the `stand` keyframe.
+
+    Stage 1: the feet stay planted (`follow_contacts` False: both contacts on); the
+    joints follow the reference through the posture task, the torso its orientation, and
+    the reference CoM's height offset from its first frame drives the CoM height (and,
+    with `com_xy_from_reference`, its xy offset too, clamped inside the soles; off by
+    default: the retargeted squat's CoM sits back 6 cm and that tipped the robot over
+    backwards), the CoM xy otherwise stays where it stood. The reference is blended in from the standing pose over
+    `ramp_in_s`. A fall is counted and recovered by resetting the simulation (the
+    reference goes on). on_tick(sim, t_s) runs before each tick (pushes, say)."""
+    controller = controller or WholeBodyController()
+    dt = controller.config.control_dt_s
+    sim.reset()
+    state = sim.observe()
+    controller.reset(state)
+    R0 = controller.robot.get_T_world_frame("pelvis")[:3, :3].copy()
+    ref = _Reference(motion, R0, np.asarray(state.base_pos_m, float))
+    keypoint_ids = KEYPOINT_FRAMES
+    n_ticks = int(round(ref.duration_s / dt)) + 1
+    stats0 = (controller.stats.qp_failures, controller.stats.relaxed_solves, controller.stats.pd_fallbacks,
+              len(controller.stats.solve_times_s))
+    q_stand = np.asarray(state.joint_pos_rad, float)
+    R_torso_start = controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
+    times, joint_err, key_err, pelvis_z, events = [], [], [], [], []
+    slip = 0.0
+    soles0 = controller.sole_positions_m()
+    ticks = range(n_ticks)
+    if progress:
+        from tqdm import tqdm
+
+        ticks = tqdm(ticks, desc="track", unit="tick")
+    wall0 = time.perf_counter()
+    t_start_s = 0.0  # reference time of the last (re)start
+    for k in ticks:
+        t_s = k * dt
+        if on_tick is not None:
+            on_tick(sim, t_s)
+        state = sim.observe()
+        alpha = min(1.0, (t_s - t_start_s) / ramp_in_s) if ramp_in_s > 0 else 1.0
+        alpha = alpha * alpha * (3 - 2 * alpha)
+        q_ref = ref.lerp(ref.joint_pos, t_s)
+        k_ref, _ = ref.at(t_s)
+        contacts = tuple(ref.contacts[k_ref]) if follow_contacts else (True, True)
+        if not any(contacts):
+            contacts = (True, True)
+        com_offset = ref.lerp(ref.com, t_s) - ref.com[0]
+        if not com_xy_from_reference:
+            com_offset[:2] = 0.0
+        controller.set_reference(
+            (1 - alpha) * q_stand + alpha * q_ref, alpha * ref.lerp(ref.joint_vel, t_s),
+            com_offset_m=alpha * com_offset,
+            R_world_torso=_blend_rotation(R_torso_start, ref.R_world_torso[k_ref], alpha),
+            contacts=contacts)
+        tau = controller.step(state)
+        # measurements of the state the controller just loaded
+        times.append(t_s)
+        joint_err.append(float(np.mean(np.abs(np.asarray(state.joint_pos_rad) - q_ref))))
+        robot_kp = np.array([controller.robot.get_T_world_frame(f)[:3, 3] for f in keypoint_ids])
+        key_err.append(float(np.mean(np.linalg.norm(robot_kp - ref.lerp(ref.keypoints, t_s), axis=-1))))
+        pelvis_z.append(float(state.base_pos_m[2]))
+        soles = controller.sole_positions_m()
+        if controller.fall is None:
+            slip = max(slip, *(float(np.linalg.norm((soles[s] - soles0[s])[:2])) for s in SIDES))
+        if controller.fall is not None:
+            events.append(controller.fall)
+            log.warning("track: %s; resetting the simulation", controller.last_message)
+            sim.reset()
+            state = sim.observe()
+            controller.reset(state)
+            soles0 = controller.sole_positions_m()
+            t_start_s = t_s
+            R_torso_start = controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
+            continue
+        sim.act(tau)
+        sim.step(controller.config.physics_steps_per_tick)
+    wall = time.perf_counter() - wall0
+    solve_times = controller.stats.solve_times_s[stats0[3]:]
+    return TrackResult(
+        time_s=np.array(times), joint_error_rad=np.array(joint_err), keypoint_error_m=np.array(key_err),
+        pelvis_height_m=np.array(pelvis_z), foot_slip_m=slip, falls=len(events), fall_events=tuple(events),
+        qp_failures=controller.stats.qp_failures - stats0[0], relaxed_solves=controller.stats.relaxed_solves - stats0[1],
+        pd_fallbacks=controller.stats.pd_fallbacks - stats0[2],
+        solve_time_median_ms=1e3 * float(np.median(solve_times)) if solve_times else float("nan"),
+        real_time_factor=(n_ticks * dt) / wall if wall > 0 else float("nan"))

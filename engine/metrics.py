@@ -571,7 +571,8 @@ def motion_descriptors(joints, fps: float = FPS) -> dict[str, float]:
     joints: (T, >= 22, 3) world z-up, meters. Returns:
       forward_m            pelvis displacement from the first to the last frame along the first
                            frame's heading (hips' across vector rotated to forward), m
-      yaw_deg              heading change from the first to the last frame, degrees, left positive
+      yaw_deg              heading change from the first to the last frame, degrees, left positive,
+                           unwrapped over the frames (a turn past 180 degrees keeps its sign)
       pelvis_drop_m        first frame's pelvis height minus its lowest, m (squats, sitting, bending)
       pelvis_rise_m        highest pelvis height minus the first frame's, m (jumps)
       rwrist_raised_s      time the right wrist is above the right shoulder, s (waves, raised hands)
@@ -586,19 +587,15 @@ def motion_descriptors(joints, fps: float = FPS) -> dict[str, float]:
     j = _joints(joints, "motion_descriptors", min_frames=2)
     pelvis = j[:, 0]
 
-    def heading(t: int) -> float:
-        across = j[t, 1] - j[t, 2]  # right hip -> left hip: points to the body's left
-        return float(np.arctan2(-across[0], across[1]))  # forward = across rotated by -90 deg about z
-
-    h0 = heading(0)
+    across = j[:, 1] - j[:, 2]  # right hip -> left hip: points to the body's left
+    heading = np.unwrap(np.arctan2(-across[:, 0], across[:, 1]))  # forward = across turned -90 deg about z
+    h0 = float(heading[0])
     forward = np.array([np.cos(h0), np.sin(h0)])
-    yaw = np.degrees(np.angle(np.exp(1j * (heading(len(j) - 1) - h0))))
+    yaw = np.degrees(heading[-1] - h0)  # unwrapped: a right turn of 200 degrees is -200, not +160
     ankles = j[:, [7, 8], 2]
     wrist_up_speed = np.abs(np.gradient(j[:, 21, 2] - j[:, 17, 2]) * fps)
     held_up = (j[:, 21, 2] > j[:, 17, 2]) & (wrist_up_speed < HELD_SPEED_M_S)  # raised, not rising or falling
     return {
-        "rwrist_sway_m": _sway_rms((j[:, 21] - j[:, 17])[:, :2], fps, where=held_up),
-        "hands_gap_sway_m": _sway_rms(np.linalg.norm(j[:, 21] - j[:, 20], axis=-1)[:, None], fps),
         "forward_m": float((pelvis[-1, :2] - pelvis[0, :2]) @ forward),
         "yaw_deg": float(yaw),
         "pelvis_drop_m": float(pelvis[0, 2] - pelvis[:, 2].min()),
@@ -606,4 +603,6 @@ def motion_descriptors(joints, fps: float = FPS) -> dict[str, float]:
         "rwrist_raised_s": float((j[:, 21, 2] > j[:, 17, 2]).sum() / fps),
         "lwrist_raised_s": float((j[:, 20, 2] > j[:, 16, 2]).sum() / fps),
         "foot_lift_m": float((ankles.max(axis=0) - ankles.min(axis=0)).max()),
+        "rwrist_sway_m": _sway_rms((j[:, 21] - j[:, 17])[:, :2], fps, where=held_up),
+        "hands_gap_sway_m": _sway_rms(np.linalg.norm(j[:, 21] - j[:, 20], axis=-1)[:, None], fps),
     }

@@ -337,3 +337,14 @@ def test_sway_of_a_raised_hand_waving_at_a_known_frequency():
     assert d["rwrist_sway_m"] == pytest.approx(expected, rel=0.05)
     joints[:, 21] = joints[:, 17] + np.array([0.0, 0.0, 0.2])  # held still: no sway
     assert motion_descriptors(joints, fps)["rwrist_sway_m"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_yaw_keeps_its_sign_past_half_a_turn():
+    from engine.metrics import motion_descriptors
+
+    pose, trans = sk.rest_pose_upright(60)
+    yaw = np.linspace(0.0, -np.radians(200.0), 60)  # a right turn of 200 degrees
+    R = rot.rotation_about_z(yaw) @ sk.R_WORLD_BODY_UPRIGHT
+    pose[:, 0] = rot.matrix_to_axis_angle(R)
+    d = motion_descriptors(sk.joints_from_pose(pose, trans))
+    assert d["yaw_deg"] == pytest.approx(-200.0, abs=1.0)

@@ -142,6 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
                        help="constant (default) or cosine decay to 0 at --steps")
     train.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    train.add_argument("--no-mirror", action="store_true",
+                       help="do not add left<->right mirrored copies of windows whose text says left or right")
     train.add_argument("--ckpt-every", type=int, default=1000, help="checkpoint every N steps (default 1000)")
     train.add_argument("--log-every", type=int, default=10, help="log the loss every N steps (default 10)")
 
@@ -288,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
 
             return train_command(args.data, args.preset, args.out, args.steps, args.resume, args.init, args.device,
                                  args.threads, args.batch_size, args.lr, args.seed, args.ckpt_every, args.log_every,
-                                 args.lr_schedule, args.model)
+                                 args.lr_schedule, args.model, mirror=not args.no_mirror)
         if name == "train-evaluator":
             from app.train_evaluator_command import train_evaluator_command
 

@@ -16,6 +16,12 @@ narrated moment (`segments`): exactly that moment's frames with that moment's
 narration. Narrations that share one span are paraphrases (HumanML3D's several
 captions of a clip) and stay alternatives.
 
+A person turns right as often as left, but the words "left" and "right" change a
+sentence's embedding little (MiniLM: "turn left" and "turn right" are 0.89 alike), so
+windows whose captions say left or right also come mirrored (engine.skeleton.mirror_pose,
+the words swapped, ego frames and head pose hidden: they are not mirrored), twice the
+evidence that the word decides the side.
+
 `TrainingData.sample_batch` then draws, per sample: a dataset by its mixture
 weight, a window uniformly in it, with probability SEGMENT_SHARE one of its
 narrated crops instead of the whole window, a task (0.4 / 0.3 / 0.3,
@@ -30,6 +36,7 @@ keep their weights, and a window is drawn uniformly among a dataset's ego window
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +59,7 @@ from engine.data.dataset import (
 from engine.errors import EgoPriMoError, ManifestError
 from engine.model import IMAGE_DIM, TEXT_DIM, Conditions, ModelConfig
 from engine.motion import Normalizer, head_cue
+from engine.skeleton import mirror_pose
 from engine.tasks import task_masks, sample_task
 
 
@@ -170,6 +178,7 @@ class TextTable:
     tokens: np.ndarray  # (K, L, 384)
     token_mask: np.ndarray  # (K, L) bool
     pooled: np.ndarray  # (K, 384)
+    sentences: tuple[str, ...] = ()  # the K texts, in row order
 
 
 @dataclass(frozen=True)
@@ -222,11 +231,12 @@ class TrainingData:
 
     @classmethod
     def load(cls, sources, split: str = "train", t_max: int = T_MAX, cache=None,
-             text_encoder=None, image_encoder=None, progress: bool = True) -> TrainingData:
+             text_encoder=None, image_encoder=None, progress: bool = True, mirror: bool = True) -> TrainingData:
         """Read every clip of `split` of each source, window it and encode its conditions.
 
         cache: a FeatureCache for text and image features (None: no cache). Encoders are
-        built only when a clip needs them, unless given."""
+        built only when a clip needs them, unless given. mirror: also a mirrored copy of
+        each window whose captions say left or right (module doc)."""
         encoders: dict = {}
 
         def image_factory():
@@ -247,6 +257,10 @@ class TrainingData:
                 ego = pooled_ego_features(clip, image_factory)
                 for w in windows(clip, t_max):
                     recs.append(window_record(w, clip, ego, sentences, str(manifest.clip_path(entry))))
+                    mirrored = mirrored_window(w) if mirror else None
+                    if mirrored is not None:
+                        recs.append(window_record(mirrored, mirrored.clip, None, sentences,
+                                                  f"{manifest.clip_path(entry)} (mirrored)"))
             records.append(recs)
         texts = TextTable(np.zeros((0, 1, TEXT_DIM), np.float32), np.zeros((0, 1), bool),
                           np.zeros((0, TEXT_DIM), np.float32))
@@ -254,7 +268,7 @@ class TrainingData:
             text_encoder = text_encoder or _default_text_encoder(cache)
             encoders["text"] = text_encoder.name
             encoded = text_encoder.encode(list(sentences))
-            texts = TextTable(encoded.tokens, encoded.token_mask, encoded.pooled)
+            texts = TextTable(encoded.tokens, encoded.token_mask, encoded.pooled, tuple(sentences))
         return cls(tuple(sources), records, texts, t_max, encoders)
 
     def normalizer(self, ego_windows_only: bool = False) -> Normalizer:
@@ -364,6 +378,31 @@ class TrainingData:
             text_visible=t(text_visible),
         )
         return Batch(t(x1), cond, t(masks["predict"]), padding, tuple(s.task for s in specs))
+
+
+LEFT_RIGHT = re.compile(r"\b(left|right)(wards)?\b", re.IGNORECASE)
+
+
+def swap_left_right(text: str) -> str:
+    """ "turn left" -> "turn right", "leftwards" -> "rightwards" (case kept)."""
+    def swap(m: re.Match) -> str:
+        word = "right" if m.group(1).lower() == "left" else "left"
+        return (word.capitalize() if m.group(1)[0].isupper() else word) + (m.group(2) or "")
+
+    return LEFT_RIGHT.sub(swap, text)
+
+
+def mirrored_window(window: Window) -> Window | None:
+    """The window reflected left <-> right with its narrations' sides swapped, text and
+    motion only; None when no narration says left or right."""
+    clip = window.clip
+    if not any(LEFT_RIGHT.search(s.text) for s in clip.texts):
+        return None
+    pose, trans = mirror_pose(clip.pose_aa, clip.trans)
+    mirrored = Clip(fps=clip.fps, pose_aa=pose.astype(np.float32), trans=trans.astype(np.float32),
+                    texts=[TextSegment(s.start_s, s.end_s, swap_left_right(s.text)) for s in clip.texts],
+                    source=clip.source)
+    return Window(mirrored, window.start_frame, window.t_max)
 
 
 def window_record(window: Window, clip: Clip, ego: np.ndarray | None, sentences: dict[str, int], path: str,

@@ -159,3 +159,22 @@ def rest_pose_upright(n_frames: int = 1) -> tuple[np.ndarray, np.ndarray]:
     pelvis = np.array([0.0, 0.0, STANDING_PELVIS_HEIGHT_M])
     trans = np.repeat((pelvis - REST_JOINTS_M[0])[None], n_frames, axis=0)
     return pose_aa, trans
+
+
+def mirror_pose(pose_aa: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The motion reflected left <-> right across the world's vertical x-z plane (y -> -y):
+    (T, 24, 3) axis-angle and (T, 3) translation -> the same, mirrored (a right turn becomes
+    a left turn, the right hand's wave the left hand's). Joints are swapped by MIRROR_INDEX;
+    a local rotation R becomes M_b R M_b (M_b: the body frame's x -> -x), the pelvis's
+    M_w R M_b. Forward kinematics of the result is the reflected skeleton, up to SMPL's rest
+    skeleton's asymmetries (up to 1 cm a joint, adding up along a limb)."""
+    pose_aa = np.asarray(pose_aa, np.float64)
+    trans = np.asarray(trans, np.float64)
+    R = rot.axis_angle_to_matrix(pose_aa)[:, list(MIRROR_INDEX)]  # (T, 24, 3, 3), joints swapped
+    M_body = np.diag([-1.0, 1.0, 1.0])  # SMPL body frame: x left, y up, z forward
+    M_world = np.diag([1.0, -1.0, 1.0])  # world: z up
+    mirrored = M_body @ R @ M_body
+    mirrored[:, 0] = M_world @ R[:, 0] @ M_body
+    pelvis = trans + REST_JOINTS_M[0]
+    new_trans = pelvis * np.array([1.0, -1.0, 1.0]) - REST_JOINTS_M[0]
+    return rot.matrix_to_axis_angle(mirrored), new_trans

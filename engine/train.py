@@ -93,6 +93,7 @@ class TrainConfig:
     cache_dir: str | None = None  # feature cache; None: engine.encoders.default_cache_dir()
     model: ModelConfig | UniEgoMotionConfig | None = None  # an explicit network size instead of the preset's
     ego_windows_only: bool | None = None  # None: the model class's rule (see above)
+    mirror_left_right: bool = True  # add left <-> right mirrored copies of windows whose text says left or right
 
     @property
     def model_config(self) -> ModelConfig | UniEgoMotionConfig:
@@ -278,7 +279,7 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
         from engine.encoders import FeatureCache
 
         data = TrainingData.load(config.data, t_max=model_config.t_max, progress=progress and dist_info.is_main,
-                                 cache=FeatureCache(config.cache_dir))
+                                 cache=FeatureCache(config.cache_dir), mirror=config.mirror_left_right)
     model.to(device)
     ema = copy.deepcopy(model).requires_grad_(False).eval()
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)

@@ -101,7 +101,7 @@ def test_a_crop_is_exactly_its_moment(tmp_path, cache):
     texts = [TextSegment(0.0, 20 / fps, "stand still"), TextSegment(20 / fps, 59 / fps, "wave with your right hand")]
     write_clip(clip.replace(texts=texts), tmp_path / "c.npz")
     write_manifest(build_manifest(tmp_path, splits={"c.npz": "train"}, progress=False).manifest)
-    data = TrainingData.load((DataSource(str(tmp_path)),), t_max=T, cache=cache, progress=False)
+    data = TrainingData.load((DataSource(str(tmp_path)),), t_max=T, cache=cache, progress=False, mirror=False)
     window = data.records[0][0]
     sentences = [None] * len(data.texts.pooled)
     # the window is captioned as a whole; the short "stand still" moment (< MIN_SEGMENT_S) gets no crop
@@ -186,3 +186,40 @@ def test_precompute_ego_features_fills_the_cache(tmp_path):
     hits = cache.hits
     TrainingData.load((DataSource(str(root)),), t_max=T, cache=cache, progress=False)
     assert cache.hits >= hits + 2 * 20
+
+
+def test_swap_left_right():
+    from engine.batching import swap_left_right
+
+    assert swap_left_right("turn left, then wave with your right hand") == "turn right, then wave with your left hand"
+    assert swap_left_right("the person turns leftwards") == "the person turns rightwards"
+    assert swap_left_right("Left foot forward; bright lights") == "Right foot forward; bright lights"
+
+
+def test_windows_that_say_left_or_right_also_come_mirrored(tmp_path, cache):
+    from engine.batching import mirrored_window
+    from engine.data.dataset import windows
+    from engine.metrics import motion_descriptors
+    from engine.motion import features_to_motion
+    from engine.skeleton import joints_from_pose
+    from engine.synth.world import synthesize_clip
+
+    turn = synthesize_clip(0, 2, skills=("turn_left",), streams="full").clip
+    walk = synthesize_clip(0, 3, skills=("walk_forward",), streams="text").clip
+    write_clip(turn, tmp_path / "turn.npz")
+    write_clip(walk, tmp_path / "walk.npz")
+    write_manifest(build_manifest(tmp_path, splits={"turn.npz": "train", "walk.npz": "train"}, progress=False).manifest)
+    plain = TrainingData.load((DataSource(str(tmp_path)),), t_max=240, cache=cache, progress=False, mirror=False)
+    data = TrainingData.load((DataSource(str(tmp_path)),), t_max=240, cache=cache, progress=False)
+    assert plain.n_windows == 2 and data.n_windows == 3  # only the turn says a side
+    assert mirrored_window(windows(walk)[0]) is None
+    mirrored = next(r for r in data.records[0] if r.clip_path.endswith("(mirrored)"))
+    assert mirrored.image_pooled is None and mirrored.head_cue is None  # its frames are not mirrored: hidden
+    sentences = data.texts.sentences
+    assert all("right" in sentences[i] and "left" not in sentences[i] for i in mirrored.text_ids)
+    yaw = {}
+    for name, record in (("turn", data.records[0][0]), ("mirrored", mirrored)):
+        pose, trans = features_to_motion(record.features, np.eye(4))
+        yaw[name] = motion_descriptors(joints_from_pose(pose, trans))["yaw_deg"]
+    assert yaw["turn"] > 45 and yaw["mirrored"] == pytest.approx(-yaw["turn"], abs=2.0)
+

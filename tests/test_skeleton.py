@@ -83,3 +83,18 @@ def test_bad_shapes_are_refused():
         sk.forward_kinematics(np.zeros((5, 3, 3)), np.zeros(3))
     with pytest.raises(ValueError, match=r"trans must be \(2, 3\), got \(3,\)"):
         sk.forward_kinematics(np.zeros((2, 24, 3, 3)), np.zeros(3))
+
+
+def test_mirror_pose_reflects_the_skeleton_and_swaps_sides():
+    rng = np.random.default_rng(3)
+    pose, trans = sk.rest_pose_upright(5)
+    pose = pose + rng.normal(0, 0.3, pose.shape)
+    trans = trans + rng.normal(0, 0.5, trans.shape)
+    joints = sk.joints_from_pose(pose, trans)
+    m_pose, m_trans = sk.mirror_pose(pose, trans)
+    mirrored = sk.joints_from_pose(m_pose, m_trans)
+    expected = joints[:, list(sk.MIRROR_INDEX)] * np.array([1.0, -1.0, 1.0])
+    assert np.abs(mirrored - expected).max() < 0.025  # SMPL's rest skeleton is symmetric to 1 cm (bones add up)
+    assert np.median(np.abs(mirrored - expected)) < 0.005
+    back_pose, back_trans = sk.mirror_pose(m_pose, m_trans)
+    assert np.allclose(sk.joints_from_pose(back_pose, back_trans), joints, atol=1e-6)  # twice is the identity

@@ -1,10 +1,11 @@
 """The checkpoint shipped in assets/checkpoints/small: what it is, and that it follows its prompt.
 
 The prompt checks use engine.metrics.motion_descriptors on motion generated with the
-app's interactive sampler (engine.generate.INTERACTIVE_SAMPLER["gen"]; two seeds, the
+app's interactive sampler (engine.generate.INTERACTIVE_SAMPLER["gen"]; six seeds, the
 median): a walk goes forward and a backward walk back, a squat lowers the pelvis, a
 jump lifts it (both more than a walk does), raised hands go over the shoulders and
-standing still does not.
+standing still does not, and a wave raises the hand (which hand, right or left, the
+model does not yet tell apart reliably: not asserted).
 """
 
 import json
@@ -35,7 +36,7 @@ def describe(shipped):
     def describe(prompt: str) -> dict[str, float]:
         if prompt not in memo:
             rows = []
-            for seed in (0, 1):
+            for seed in range(6):
                 setting = INTERACTIVE_SAMPLER["gen"]
                 clip = generate_motion(shipped, prompt, None, steps=setting.steps, sampler=setting.sampler,
                                        guidance=setting.guidance, seed=seed, text_encoder=text)
@@ -75,3 +76,8 @@ def test_it_raises_both_hands(describe):
     hands, stand = describe("raise both hands"), describe("stand still")
     assert hands["rwrist_raised_s"] > 1.0 and hands["lwrist_raised_s"] > 1.0, hands
     assert stand["rwrist_raised_s"] < 0.2 and stand["lwrist_raised_s"] < 0.2, stand
+
+
+def test_it_raises_a_hand_to_wave(describe):
+    wave, stand = describe("wave with your right hand"), describe("stand still")
+    assert wave["rwrist_raised_s"] > 1.0 and stand["rwrist_raised_s"] < 0.2, (wave, stand)

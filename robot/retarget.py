@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -233,14 +234,19 @@ def check_joints(joints: np.ndarray, first_frame: int = 0) -> np.ndarray:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / max(float(np.linalg.norm(v)), 1e-9)
+    return v / max(math.sqrt(float(v @ v)), 1e-9)  # not np.linalg.norm: this runs ~50 times a frame
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for two (3,) vectors (np.cross's generality costs ~10 us a call)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _frame_from_left_up(left: np.ndarray, up: np.ndarray) -> np.ndarray:
     """R_world_frame with y along `left`, z along `up` made orthogonal to it, x = y x z."""
     y = _unit(left)
-    z = _unit(up - np.dot(up, y) * y)
-    return np.stack([np.cross(y, z), y, z], axis=1)
+    z = _unit(up - float(up @ y) * y)
+    return np.column_stack((_cross3(y, z), y, z))
 
 
 def _yaw_matrix(yaw_rad: float) -> np.ndarray:
@@ -579,10 +585,9 @@ class Retargeter:
         that switch on or stay on touch their placo task."""
         c = self.config
         g = self._collision_geometry
-        points = np.stack([self._T(frame)[:3, 3] for frame in g["point_frames"]])[g["point_of_pair"]]  # (P, 3)
-        bodies = [self._T(frame) for frame in g["body_frames"]]
-        R = np.stack([bodies[i][:3, :3] for i in g["body_of_pair"]])  # (P, 3, 3)
-        o = np.stack([bodies[i][:3, 3] for i in g["body_of_pair"]])  # (P, 3)
+        points = np.array([self._T(frame)[:3, 3] for frame in g["point_frames"]])[g["point_of_pair"]]  # (P, 3)
+        T_bodies = np.array([self._T(frame) for frame in g["body_frames"]])[g["body_of_pair"]]  # (P, 4, 4)
+        R, o = T_bodies[:, :3, :3], T_bodies[:, :3, 3]
         a_w = np.einsum("pij,pj->pi", R, g["a"]) + o
         b_w = np.einsum("pij,pj->pi", R, g["b"]) + o
         ab = b_w - a_w
@@ -598,7 +603,7 @@ class Retargeter:
                 task.configure(task.name, "soft", 0.0)
                 continue
             n = away[k] / distance[k] if distance[k] > 1e-6 else R[k][:, 0]
-            task.mask.R_custom_world = _frame_from_left_up(np.cross(n, [0.0, 0.0, 1.0]) if abs(n[2]) < 0.99
+            task.mask.R_custom_world = _frame_from_left_up(_cross3(n, np.array([0.0, 0.0, 1.0])) if abs(n[2]) < 0.99
                                                            else np.array([0.0, 1.0, 0.0]), n)[:, [2, 0, 1]].T
             task.target_world = closest[k] + n * (g["radii"][k] + c.self_collision_margin_m)
             task.configure(task.name, "soft", c.self_collision_weight)

@@ -375,6 +375,10 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
     if dist_info.is_main:
         plot_losses(log_path, plot_path, "DDPM x0 loss" if objective(model) == "ddpm_x0" else
                     "flow-matching loss (eq. 1)")
+    if dist_info.world_size > 1:  # leave together: a rank that exits while another still talks aborts gloo
+        import torch.distributed as dist
+
+        dist.barrier()
     return TrainResult(out_dir, ckpt_dir, log_path, plot_path, step, losses[-1] if losses else float("nan"),
                        samples_per_s, losses)
 

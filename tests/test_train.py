@@ -138,6 +138,7 @@ def _ddp_worker(rank, world_size, port, data, normalizer, out_dir):
     if rank == 0:
         torch.save({n: p.grad for n, p in model.named_parameters()}, f"{out_dir}/grads.pt")
     train(config(data.sources[0].path, steps=2), f"{out_dir}/run", progress=False, data=data)
+    dist.barrier()
     dist.destroy_process_group()
 
 

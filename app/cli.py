@@ -15,7 +15,6 @@ EXIT_BAD_INPUT = 1
 
 NOT_BUILT: dict[str, str] = {
     "run": "the streaming engine, REPL and simulation (issue 8; Zenoh and the browser view: issue 9)",
-    "robot track": "whole-body QP control of the simulated G1 (issue 7)",
     "replay": "session replay (issue 8)",
     "export": "session export (issue 8)",
 }
@@ -212,11 +211,17 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("csv", type=Path, help="robot CSV (root xyz, quat xyzw, 29 joints; its .npz beside it)")
     pl.add_argument("--video", type=Path, help="mp4 to write (required until the browser view exists)")
     pl.add_argument("--source", type=Path, help="the SMPL motion clip (.npz) the CSV was retargeted from")
-    tr = _add(robot_sub, "track", help="track a motion with the whole-body controller")
+    tr = _add(robot_sub, "track", help="track a motion with the whole-body controller", description=(
+        "Retarget an SMPL motion clip to the G1, then run it in MuJoCo under the placo whole-body\n"
+        "dynamics QP (robot/control.py, 250 Hz, physics 500 Hz). Prints the tracking error (robot\n"
+        "keypoints vs the retargeted reference, cm), foot slip, QP failures, `falls: N` and the\n"
+        "real-time factor. The feet stay planted: stepping (walks, turns, kicks) is not built yet."),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     tr.add_argument("motion", type=Path, help="SMPL motion clip (.npz)")
     tr.add_argument("--headless", action="store_true", help="no browser view")
     tr.add_argument("--video", type=Path, help="render an mp4 of the robot beside the reference")
-    tr.add_argument("--push", type=float, help="push the pelvis with N newtons")
+    tr.add_argument("--push", type=float, metavar="N",
+                    help="push the pelvis forward with N newtons for 0.2 s at t = 1 s")
 
     rp = _add(sub, "replay", help="replay a recorded session")
     rp.add_argument("mcap", type=Path, help="recorded session (.mcap)")
@@ -275,6 +280,10 @@ def main(argv: list[str] | None = None) -> int:
             from app.robot_commands import retarget_command
 
             return retarget_command(args.motion, args.out)
+        if name == "robot track":
+            from app.robot_commands import track_command
+
+            return track_command(args.motion, args.headless, args.video, args.push)
         if name == "robot play":
             from app.robot_commands import play_command
 

@@ -62,3 +62,81 @@ def play_command(csv: Path, video: Path | None, source: Path | None) -> int:
           f"{time.perf_counter() - started:.1f} s")
     print(f"video: {path}")
     return 0
+
+
+PUSH_START_S, PUSH_DURATION_S = 1.0, 0.2  # `--push N`: N newtons forward at the pelvis over this window
+VIDEO_FPS = 30.0
+
+
+def track_command(motion: Path, headless: bool, video: Path | None, push_n: float | None) -> int:
+    """Retarget a motion, then run it on the simulated G1 under the whole-body controller."""
+    import numpy as np
+
+    from engine import rotations as rot
+    from robot.control import track
+    from robot.interactions import contact_interactions
+    from robot.retarget import Retargeter
+    from robot.robot_csv import RobotMotion
+    from robot.sim import SimulatedG1
+
+    clip = resample_clip(read_clip(motion), VIDEO_FPS)
+    joints = joints_from_pose(clip.pose_aa, clip.trans)  # (T, 24, 3)
+    reference = Retargeter(fps=clip.fps).retarget_clip(joints, clip.fps,
+                                                       interactions=contact_interactions(joints, clip.scene, clip.fps))
+    if not headless:
+        print("egoprimo robot track: the live browser view is not built yet; running headless", file=sys.stderr)
+    walked_m = float(np.linalg.norm(reference.root_pos[-1, :2] - reference.root_pos[0, :2]))
+    print("controller: placo whole-body dynamics QP, 250 Hz, feet planted (stepping is not built yet)")
+    if walked_m > 0.3:
+        print(f"note: the reference walks {walked_m:.2f} m; the robot keeps its feet planted and follows the "
+              "rest of the body (issue 7: stepping)")
+    sim = SimulatedG1(realtime=False)
+    pelvis = sim._mujoco.mj_name2id(sim.model, sim._mujoco.mjtObj.mjOBJ_BODY, "pelvis")
+    frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def on_tick(s: SimulatedG1, t_s: float) -> None:
+        pushing = push_n is not None and PUSH_START_S <= t_s < PUSH_START_S + PUSH_DURATION_S
+        s.data.xfrc_applied[pelvis, :3] = (push_n, 0.0, 0.0) if pushing else (0.0, 0.0, 0.0)
+        if video is not None and t_s * VIDEO_FPS >= len(frames) - 1e-9:
+            state = s.observe()
+            frames.append((np.array(state.base_pos_m), np.array(state.base_quat_wxyz), np.array(state.joint_pos_rad)))
+
+    started = time.perf_counter()
+    result = track(sim, reference, on_tick=on_tick, progress=True)
+    elapsed_s = time.perf_counter() - started
+    key_cm = 100 * result.keypoint_error_m
+    print(f"tracked {reference.n_frames / reference.fps:.2f} s in {elapsed_s:.1f} s "
+          f"(real-time factor {result.real_time_factor:.2f})" + (f", pushed {push_n:g} N forward at the pelvis "
+                                                                  f"for {PUSH_DURATION_S:g} s at {PUSH_START_S:g} s"
+                                                                  if push_n else ""))
+    print(f"tracking error: keypoints {np.median(key_cm):.1f} cm median, {np.percentile(key_cm, 95):.1f} cm p95 "
+          f"(robot vs retargeted reference); joints {np.median(result.joint_error_rad):.3f} rad median")
+    print(f"foot slip: {100 * result.foot_slip_m:.2f} cm")
+    print(f"QP: {result.qp_failures} failed solves ({result.relaxed_solves} relaxed re-solves, {result.pd_fallbacks} "
+          f"PD fallbacks), solve time {result.solve_time_median_ms:.2f} ms median")
+    for event in result.fall_events:
+        print(f"fall: {event}")
+    print(f"falls: {result.falls}")
+    if video is not None:
+        from robot.video import render_robot_video
+
+        n = min(len(frames), reference.n_frames)
+        done = RobotMotion(fps=VIDEO_FPS, root_pos=np.stack([f[0] for f in frames[:n]]),
+                           root_quat_wxyz=np.stack([f[1] for f in frames[:n]]),
+                           joint_pos=np.stack([f[2] for f in frames[:n]]), contacts=np.zeros((n, 2), bool))
+        # the reference skeleton, moved onto the robot's start (the controller starts from its stand pose)
+        yaw = (_yaw(done.root_quat_wxyz[0]) - _yaw(reference.root_quat_wxyz[0]))
+        R = rot.rotation_about_z(np.array(yaw))
+        skeleton = (joints[:n] - np.r_[reference.root_pos[0, :2], 0.0]) @ R.T + np.r_[done.root_pos[0, :2], 0.0]
+        path = render_robot_video(done, video, reference_joints=skeleton, title="simulated, whole-body control")
+        print(f"video: {path}")
+    return 0
+
+
+def _yaw(quat_wxyz) -> float:
+    import numpy as np
+
+    from engine import rotations as rot
+
+    forward = rot.quat_wxyz_to_matrix(np.asarray(quat_wxyz, float))[:, 0]
+    return float(np.arctan2(forward[1], forward[0]))

@@ -28,7 +28,6 @@ def test_python_dash_m_works():
 
 @pytest.mark.parametrize("argv", [
     [], ["run", "--headless"],
-    ["robot", "track", "m.npz"],
     ["replay", "s.mcap"], ["export", "s.mcap"],
 ])
 def test_commands_not_built_yet_say_so_and_exit_2(argv, capsys):

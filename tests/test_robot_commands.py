@@ -80,3 +80,23 @@ def test_play_refuses_a_source_that_is_not_the_csvs(tmp_path, capsys):
     capsys.readouterr()
     assert main(["robot", "play", str(csv), "--source", str(other), "--video", str(tmp_path / "v.mp4")]) == 2
     assert "has 8 frames" in capsys.readouterr().err and not (tmp_path / "v.mp4").exists()
+
+
+def test_track_runs_the_controller_and_reports_falls(tmp_path, capsys):
+    import cv2
+
+    pose, trans = rest_pose_upright(30)
+    pose = pose.copy()
+    pose[:, 17] = np.linspace(0, -1.0, 30)[:, None] * np.array([0, 0, 1.0])  # the right arm rises
+    clip = write_clip(Clip(fps=30.0, pose_aa=pose.astype(np.float32), trans=trans.astype(np.float32)),
+                      tmp_path / "m.npz")
+    video = tmp_path / "track.mp4"
+    assert main(["robot", "track", str(clip), "--headless", "--push", "20", "--video", str(video)]) == 0
+    out = capsys.readouterr().out
+    assert "falls: 0" in out and "tracking error: keypoints" in out and "real-time factor" in out
+    assert "pushed 20 N forward" in out and f"video: {video}" in out
+    cap = cv2.VideoCapture(str(video))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 30

@@ -122,6 +122,31 @@ def bench_robot(repeats: int) -> dict[str, float]:
             "retarget_online_step_p95_ms": 1e3 * float(np.percentile(step_s, 95))}
 
 
+def bench_control(repeats: int) -> dict[str, float]:
+    """The whole-body controller closing the loop on the simulated G1 (robot/control.py:
+    placo dynamics QP at 250 Hz, physics at 500 Hz) while the head camera renders its
+    128x128 view at 10 fps, as the app will: the QP's median solve time and the closed
+    loop's real-time factor (simulated s per wall s), standing for 2 s (quick) or 5 s."""
+    from robot.control import WholeBodyController, stand_motion, track
+    from robot.sim import SimulatedG1
+
+    duration_s = 2.0 if repeats < 15 else 5.0
+    sim = SimulatedG1(realtime=False)
+    rendered = []
+
+    def render_at_10_fps(s: SimulatedG1, t_s: float) -> None:
+        if t_s * 10.0 >= len(rendered) - 1e-9:
+            rendered.append(s.render_head_camera(128, 128))
+
+    try:
+        result = track(sim, stand_motion(sim, duration_s), WholeBodyController(), on_tick=render_at_10_fps)
+    finally:
+        sim.close()
+    return {"control_solve_median_ms": result.solve_time_median_ms,
+            "control_closed_loop_real_time_factor_with_head_camera_10fps": result.real_time_factor,
+            "control_falls": float(result.falls)}
+
+
 def bench_encoders(repeats: int) -> dict[str, float]:
     from engine.encoders.bench import benchmark_encoders
 
@@ -153,7 +178,7 @@ def run_benchmarks(quick: bool = False, out: Path | None = None) -> int:
     print("egoprimo bench: " + ", ".join(f"{k} {v}" for k, v in header.items()))
     results: dict[str, float] = {}
     for name, bench in (("motion", bench_motion), ("model", bench_model), ("synth", bench_synth),
-                        ("encoders", bench_encoders), ("robot", bench_robot), ("quality vs steps", bench_quality_vs_steps)):
+                        ("encoders", bench_encoders), ("robot", bench_robot), ("control", bench_control), ("quality vs steps", bench_quality_vs_steps)):
         print(f"[{name}]")
         for key, value in bench(repeats).items():
             results[key] = value

@@ -138,7 +138,8 @@ def test_bench_quick_runs_and_writes_json(tmp_path, capsys):
     for key in ("fk_numpy_240_frames_per_s", "motion_to_features_frames_per_s", "image_ms_per_frame_batch8", "text_ms_single",
                 "small_forward_ms", "small_euler4_8s_ms", "params_paper", "euler50_recon_mpjpe_mm",
                 "interactive_gen_euler5_cfg2.5_sampling_ms", "interactive_recon_euler8_recon_mpjpe_mm",
-                "retarget_offline_frames_per_s", "retarget_online_step_median_ms"):
+                "retarget_offline_frames_per_s", "retarget_online_step_median_ms", "control_solve_median_ms",
+                "control_closed_loop_real_time_factor_with_head_camera_10fps"):
         assert results[key] > 0
     assert f"results: {out}" in capsys.readouterr().out
 

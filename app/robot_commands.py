@@ -75,7 +75,7 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
     from engine import rotations as rot
     from robot.control import track
     from robot.interactions import contact_interactions
-    from robot.retarget import Retargeter
+    from robot.retarget import Retargeter, yaw_of
     from robot.robot_csv import RobotMotion
     from robot.sim import SimulatedG1
 
@@ -125,18 +125,11 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
                            root_quat_wxyz=np.stack([f[1] for f in frames[:n]]),
                            joint_pos=np.stack([f[2] for f in frames[:n]]), contacts=np.zeros((n, 2), bool))
         # the reference skeleton, moved onto the robot's start (the controller starts from its stand pose)
-        yaw = (_yaw(done.root_quat_wxyz[0]) - _yaw(reference.root_quat_wxyz[0]))
+        yaw = (yaw_of(rot.quat_wxyz_to_matrix(done.root_quat_wxyz[0]))
+               - yaw_of(rot.quat_wxyz_to_matrix(reference.root_quat_wxyz[0])))
         R = rot.rotation_about_z(np.array(yaw))
         skeleton = (joints[:n] - np.r_[reference.root_pos[0, :2], 0.0]) @ R.T + np.r_[done.root_pos[0, :2], 0.0]
         path = render_robot_video(done, video, reference_joints=skeleton, title="simulated, whole-body control")
         print(f"video: {path}")
     return 0
 
-
-def _yaw(quat_wxyz) -> float:
-    import numpy as np
-
-    from engine import rotations as rot
-
-    forward = rot.quat_wxyz_to_matrix(np.asarray(quat_wxyz, float))[:, 0]
-    return float(np.arctan2(forward[1], forward[0]))

@@ -46,10 +46,9 @@ from tqdm import tqdm
 
 from engine.data.clip import Clip, TextSegment, read_clip
 from engine.data.dataset import (
-    MIN_SEGMENT_S,
     T_MAX,
     Window,
-    narrated_moments,
+    moment_crops,
     read_manifest,
     slice_clip,
     window_captions,
@@ -423,13 +422,10 @@ def window_record(window: Window, clip: Clip, ego: np.ndarray | None, sentences:
     ids = tuple(sentences.setdefault(text, len(sentences)) for text in window_captions(window.clip.texts))
     segments = []
     if crops:
-        fps, n = window.clip.fps, window.n_valid
-        for start_s, end_s, paraphrases in narrated_moments(window.clip.texts):
-            a, b = max(int(round(start_s * fps)), 0), min(int(round(end_s * fps)) + 1, n)
-            if b - a < MIN_SEGMENT_S * fps or b - a >= n:
-                continue
-            crop = Window(slice_clip(window.clip, a, b), window.start_frame + a, window.t_max)
-            crop = Window(crop.clip.replace(texts=[TextSegment(0.0, (b - a - 1) / fps, t) for t in paraphrases]),
-                          crop.start_frame, crop.t_max)
+        fps = window.clip.fps
+        for a, b, paraphrases in moment_crops(window.clip):
+            frames = slice_clip(window.clip, a, b).replace(
+                texts=[TextSegment(0.0, (b - a - 1) / fps, t) for t in paraphrases])
+            crop = Window(frames, window.start_frame + a, window.t_max)
             segments.append(window_record(crop, clip, ego, sentences, path, crops=False))
     return WindowRecord(feats.features, cue, times, pooled, ids, path, tuple(segments))

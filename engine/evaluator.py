@@ -52,9 +52,8 @@ from tqdm import tqdm
 
 from engine.data.clip import Clip, read_clip
 from engine.data.dataset import (
-    MIN_SEGMENT_S,
     T_MAX,
-    narrated_moments,
+    moment_crops,
     read_manifest,
     slice_clip,
     window_captions,
@@ -268,12 +267,7 @@ def _captioned_spans(w: Clip) -> list[tuple[int, Clip, tuple[str, ...]]]:
     captions = window_captions(w.texts)
     if not captions:
         return []
-    spans = [(0, w, captions)]
-    for start_s, end_s, paraphrases in narrated_moments(w.texts):
-        a, b = max(round(start_s * w.fps), 0), min(round(end_s * w.fps) + 1, w.n_frames)
-        if b - a >= MIN_SEGMENT_S * w.fps and b - a < w.n_frames:
-            spans.append((a, slice_clip(w, a, b), paraphrases))
-    return spans
+    return [(0, w, captions)] + [(a, slice_clip(w, a, b), paraphrases) for a, b, paraphrases in moment_crops(w)]
 
 
 @dataclass

@@ -57,11 +57,10 @@ from engine.errors import EgoPriMoError
 from robot import g1
 from robot.robot_csv import RobotMotion
 from robot.sim import PDGains, RobotState, SimulatedG1
-from robot.retarget import convex_hull_ccw, yaw_of
+from robot.retarget import SIDES, convex_hull_ccw, yaw_of
 
 log = logging.getLogger(__name__)
 
-SIDES = ("left", "right")
 SOLE_FRAMES = ("left_foot", "right_foot")  # added to the URDF text at the sole centres
 SOLE_IN_ANKLE_M = (0.0383, 0.0, -0.0354)  # sole centre (bottom face of g1.sole_box) in *_ankle_roll_link
 GRAVITY_M_S2 = 9.81
@@ -212,11 +211,6 @@ def load_g1_placo_with_soles():
     return robot
 
 
-def _rot_z(yaw_rad: float) -> np.ndarray:
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _clamp_to_polygon(p: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """The point of the convex CCW `polygon` (K, 2) nearest to `p` (2,) (p itself if inside)."""
     edges = np.roll(polygon, -1, axis=0) - polygon  # (K, 2)
@@ -361,7 +355,7 @@ class WholeBodyController:
         self._qd_ref = np.zeros(len(g1.JOINT_NAMES))
         self._com_offset = np.zeros(3)
         yaw = yaw_of(self.robot.get_T_world_frame("pelvis")[:3, :3])
-        self._R_world_torso_ref = _rot_z(yaw)
+        self._R_world_torso_ref = rot.rotation_about_z(yaw)
         self._contacts_ref = (True, True)
         self._last_tau = np.zeros(len(g1.JOINT_NAMES))
         self._last_qp_tau: np.ndarray | None = None  # the last successful solve's torques
@@ -631,7 +625,7 @@ class _Reference:
         q_idx = np.array([robot.get_joint_offset(n) for n in g1.JOINT_NAMES])
         quats = np.asarray(motion.root_quat_wxyz, float)
         R_ref0 = np.asarray(rot.quat_wxyz_to_matrix(quats[0]))
-        R_align = _rot_z(yaw_of(R_world_pelvis0) - yaw_of(R_ref0))  # reference world -> sim world
+        R_align = rot.rotation_about_z(yaw_of(R_world_pelvis0) - yaw_of(R_ref0))  # reference world -> sim world
         root = np.asarray(motion.root_pos, float)
         n = motion.n_frames
         self.fps = float(motion.fps)

@@ -52,20 +52,20 @@ class RetargetQuality:
         }
 
 
-def _set_state(rt: Retargeter, motion: RobotMotion, t: int) -> None:
+def set_robot_state(rt: Retargeter, motion: RobotMotion, t: int) -> None:
     rt.robot.state.q = np.concatenate([motion.root_pos[t], motion.root_quat_wxyz[t][[1, 2, 3, 0]],
                                        motion.joint_pos[t]])
     rt.robot.update_kinematics()
 
 
-def _lowest_sole_z(rt: Retargeter, side: str) -> float:
+def lowest_sole_z_m(rt: Retargeter, side: str) -> float:
     T = rt.robot.get_T_world_frame(FRAMES[f"{side}_foot"])
     centre, half = np.array(rt.geometry.sole_centre_m), np.array(rt.geometry.sole_half_m)
     corners = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)]) * half + centre  # (4, 3)
     return float((corners @ T[:3, :3].T + T[:3, 3])[:, 2].min())
 
 
-def _arm_clearance(rt: Retargeter) -> float:
+def arm_clearance_m(rt: Retargeter) -> float:
     gaps = []
     for _task, point_frame, point_radius, (body_frame, a, b, body_radius) in rt.collision_tasks:
         p = rt.robot.get_T_world_frame(point_frame)[:3, 3]
@@ -87,7 +87,7 @@ def measure_retargeting(rt: Retargeter, joints: np.ndarray, motion: RobotMotion)
     touchdown: dict[str, np.ndarray | None] = {s: None for s in SIDES}
     drift, stance_z, swing_z, clearance = [0.0], [0.0], [], []
     for t in range(motion.n_frames):
-        _set_state(rt, motion, t)
+        set_robot_state(rt, motion, t)
         targets = scaled_targets(joints[t], rt.config.scales, rt.geometry, anchor)
         for name in POSITION_KEYPOINTS:
             robot_p = rt.robot.get_T_world_frame(FRAMES[name])[:3, 3]
@@ -97,11 +97,11 @@ def measure_retargeting(rt: Retargeter, joints: np.ndarray, motion: RobotMotion)
             if motion.contacts[t, i]:
                 touchdown[side] = foot if touchdown[side] is None else touchdown[side]
                 drift.append(float(np.linalg.norm(foot - touchdown[side])))
-                stance_z.append(abs(_lowest_sole_z(rt, side)))
+                stance_z.append(abs(lowest_sole_z_m(rt, side)))
             else:
                 touchdown[side] = None
-                swing_z.append(_lowest_sole_z(rt, side))
-        clearance.append(_arm_clearance(rt))
+                swing_z.append(lowest_sole_z_m(rt, side))
+        clearance.append(arm_clearance_m(rt))
     flat = np.concatenate([np.array(v) for v in errors.values()])
     worst = max(errors, key=lambda k: max(errors[k]))
     outside = (motion.joint_pos < lower - 1e-6) | (motion.joint_pos > upper + 1e-6)

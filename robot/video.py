@@ -21,6 +21,7 @@ import numpy as np
 from engine import rotations as rot
 from engine import skeleton as sk
 from engine.scene import Scene
+from robot.retarget import yaw_of
 from robot.robot_csv import RobotMotion
 
 REFERENCE_OFFSET_M = 1.0  # the skeleton stands this far to the robot's left
@@ -32,12 +33,6 @@ CAMERA_ELEVATION_DEG = -12.0
 CAMERA_SMOOTHING = 0.1  # per frame, of the follow camera's look-at point toward its target
 CAPTION_H = 32  # px
 FONT = cv2.FONT_HERSHEY_SIMPLEX
-
-
-def _heading_rad(quat_wxyz: np.ndarray) -> float:
-    """Yaw of the base's forward (x) axis in the world."""
-    forward = rot.quat_wxyz_to_matrix(np.asarray(quat_wxyz, float))[:, 0]
-    return float(np.arctan2(forward[1], forward[0]))
 
 
 def _add_bones(scene, joints_m: np.ndarray, mujoco) -> None:
@@ -99,7 +94,7 @@ def render_robot_video(motion: RobotMotion, path: str | Path, reference_joints: 
     data = mujoco.MjData(model)
     base = int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, BASE_JOINT)])
     joint_idx = joint_qpos_indices(model)
-    heading = _heading_rad(motion.root_quat_wxyz[0])
+    heading = yaw_of(rot.quat_wxyz_to_matrix(np.asarray(motion.root_quat_wxyz[0], float)))
     left = np.array([-np.sin(heading), np.cos(heading), 0.0])
     offset = REFERENCE_OFFSET_M * left
     camera = mujoco.MjvCamera()

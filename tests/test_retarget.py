@@ -10,6 +10,7 @@ import pytest
 from engine import skeleton as sk
 from robot import g1
 from robot.retarget import FRAMES, RetargetConfig, Retargeter, RetargetInputError, scaled_targets
+from robot.retarget_quality import arm_clearance_m, lowest_sole_z_m, set_robot_state
 
 FPS = 30.0
 
@@ -49,20 +50,6 @@ def step_motion(n_frames: int = 90) -> np.ndarray:
     return sk.joints_from_pose(pose, trans)
 
 
-def _set_state(rt: Retargeter, motion, t: int) -> None:
-    rt.robot.state.q = np.concatenate([motion.root_pos[t], motion.root_quat_wxyz[t][[1, 2, 3, 0]],
-                                       motion.joint_pos[t]])
-    rt.robot.update_kinematics()
-
-
-def _lowest_sole_z(rt: Retargeter, side: str) -> float:
-    """Lowest world z of the foot's sole box (its 4 bottom corners), from placo's frame transform."""
-    T = rt.robot.get_T_world_frame(FRAMES[f"{side}_foot"])
-    centre, half = np.array(rt.geometry.sole_centre_m), np.array(rt.geometry.sole_half_m)
-    corners = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)]) * half + centre  # (4, 3)
-    return float((corners @ T[:3, :3].T + T[:3, 3])[:, 2].min())
-
-
 @pytest.fixture(scope="module")
 def retargeter() -> Retargeter:
     return Retargeter(RetargetConfig())
@@ -99,7 +86,7 @@ def test_keypoints_follow_the_scaled_targets(retargeter, reach):
     joints, motion = reach
     errors: dict[str, float] = {}
     for t in range(len(joints)):
-        _set_state(retargeter, motion, t)
+        set_robot_state(retargeter, motion, t)
         targets = scaled_targets(joints[t], retargeter.config.scales, retargeter.geometry, joints[0, 0, :2])
         for name, target in targets.positions.items():
             error = np.linalg.norm(retargeter.robot.get_T_world_frame(FRAMES[name])[:3, 3] - target)
@@ -123,17 +110,17 @@ def test_planted_foot_stays_put_and_soles_sit_on_the_floor(retargeter, step):
     assert not motion.contacts[:, 1].all(), "the right foot lifts"
     left = []
     for t in range(len(joints)):
-        _set_state(retargeter, motion, t)
+        set_robot_state(retargeter, motion, t)
         left.append(retargeter.robot.get_T_world_frame(FRAMES["left_foot"])[:3, 3].copy())
     drift = np.linalg.norm(np.array(left) - left[0], axis=1).max()
     sole_errors = []
     for t in range(len(joints)):
-        _set_state(retargeter, motion, t)
+        set_robot_state(retargeter, motion, t)
         for i, side in enumerate(("left", "right")):
             if motion.contacts[t, i]:
-                sole_errors.append(abs(_lowest_sole_z(retargeter, side)))
+                sole_errors.append(abs(lowest_sole_z_m(retargeter, side)))
             else:
-                assert _lowest_sole_z(retargeter, side) > -0.01, f"frame {t}: the {side} swing foot sinks"
+                assert lowest_sole_z_m(retargeter, side) > -0.01, f"frame {t}: the {side} swing foot sinks"
     print(f"\nplanted left foot drift {drift * 1000:.2f} mm; stance sole |z| max {max(sole_errors) * 1000:.2f} mm")
     assert drift < 0.005
     assert max(sole_errors) < 0.01
@@ -146,7 +133,7 @@ def test_interaction_target_is_reached_at_its_frame(retargeter):
                             joints[0, 0, :2]).positions["right_hand"]
     ball = scaled + np.array([0.15, 0.05, -0.10])  # an object 19 cm from where the scaled hand would be
     motion = retargeter.retarget_clip(joints, FPS, interactions=[(frame, "right_hand", ball)])
-    _set_state(retargeter, motion, frame)
+    set_robot_state(retargeter, motion, frame)
     error = np.linalg.norm(retargeter.robot.get_T_world_frame(FRAMES["right_hand"])[:3, 3] - ball)
     print(f"\ninteraction: right hand {error * 100:.2f} cm from the object at frame {frame}")
     assert error < 0.03
@@ -194,8 +181,6 @@ def test_a_hand_pulled_into_the_chest_stays_out_of_it(offset_m):
     arm out (within 1.5 cm); with its weight at 0 the hand goes 5+ cm in."""
     import dataclasses
 
-    from robot.retarget_quality import _arm_clearance, _set_state
-
     pose, trans = sk.rest_pose_upright(40)
     joints = _on_floor(sk.joints_from_pose(pose, trans))
     clearances = []
@@ -206,8 +191,8 @@ def test_a_hand_pulled_into_the_chest_stays_out_of_it(offset_m):
         motion = rt.retarget_clip(joints, FPS, interactions=[(30, "right_hand", target)])
         gaps = []
         for t in range(motion.n_frames):
-            _set_state(rt, motion, t)
-            gaps.append(_arm_clearance(rt))
+            set_robot_state(rt, motion, t)
+            gaps.append(arm_clearance_m(rt))
         clearances.append(min(gaps))
     print(f"\nsmallest arm-torso gap: {clearances[0] * 100:.1f} cm with the task, {clearances[1] * 100:.1f} cm without")
     assert clearances[0] > -0.015

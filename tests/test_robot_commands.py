@@ -8,12 +8,17 @@ from engine.skeleton import rest_pose_upright
 from robot.robot_csv import read_robot_csv
 
 
-def test_retarget_writes_a_36_column_csv_and_its_npz(tmp_path, capsys):
-    pose, trans = rest_pose_upright(20)
+def _motion_clip(path, n_frames: int, raise_right_arm: bool = False):
+    """A clip on disk: the upright rest pose, the right arm rising if asked."""
+    pose, trans = rest_pose_upright(n_frames)
     pose = pose.copy()
-    pose[:, 17] = np.linspace(0, -1.0, 20)[:, None] * np.array([0, 0, 1.0])  # the right arm rises
-    clip = write_clip(Clip(fps=30.0, pose_aa=pose.astype(np.float32), trans=trans.astype(np.float32)),
-                      tmp_path / "m.npz")
+    if raise_right_arm:
+        pose[:, 17] = np.linspace(0, -1.0, n_frames)[:, None] * np.array([0, 0, 1.0])
+    return write_clip(Clip(fps=30.0, pose_aa=pose.astype(np.float32), trans=trans.astype(np.float32)), path)
+
+
+def test_retarget_writes_a_36_column_csv_and_its_npz(tmp_path, capsys):
+    clip = _motion_clip(tmp_path / "m.npz", 20, raise_right_arm=True)
     out = tmp_path / "robot.csv"
     assert main(["robot", "retarget", str(clip), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
@@ -43,9 +48,7 @@ def _orange_and_grey_pixels(frame_bgr):
 def test_play_renders_the_robot_beside_its_source_skeleton(tmp_path, capsys):
     import cv2
 
-    pose, trans = rest_pose_upright(12)
-    clip = write_clip(Clip(fps=30.0, pose_aa=pose.astype(np.float32), trans=trans.astype(np.float32)),
-                      tmp_path / "m.npz")
+    clip = _motion_clip(tmp_path / "m.npz", 12)
     csv = tmp_path / "robot.csv"
     assert main(["robot", "retarget", str(clip), "--out", str(csv)]) == 0
     assert f"egoprimo robot play {csv} --source {clip}" in capsys.readouterr().out
@@ -70,11 +73,8 @@ def test_play_renders_the_robot_beside_its_source_skeleton(tmp_path, capsys):
 
 
 def test_play_refuses_a_source_that_is_not_the_csvs(tmp_path, capsys):
-    pose, trans = rest_pose_upright(12)
-    clip = write_clip(Clip(fps=30.0, pose_aa=pose.astype(np.float32), trans=trans.astype(np.float32)),
-                      tmp_path / "m.npz")
-    other = write_clip(Clip(fps=30.0, pose_aa=pose[:8].astype(np.float32), trans=trans[:8].astype(np.float32)),
-                       tmp_path / "other.npz")
+    clip = _motion_clip(tmp_path / "m.npz", 12)
+    other = _motion_clip(tmp_path / "other.npz", 8)
     csv = tmp_path / "robot.csv"
     assert main(["robot", "retarget", str(clip), "--out", str(csv)]) == 0
     capsys.readouterr()
@@ -85,11 +85,7 @@ def test_play_refuses_a_source_that_is_not_the_csvs(tmp_path, capsys):
 def test_track_runs_the_controller_and_reports_falls(tmp_path, capsys):
     import cv2
 
-    pose, trans = rest_pose_upright(30)
-    pose = pose.copy()
-    pose[:, 17] = np.linspace(0, -1.0, 30)[:, None] * np.array([0, 0, 1.0])  # the right arm rises
-    clip = write_clip(Clip(fps=30.0, pose_aa=pose.astype(np.float32), trans=trans.astype(np.float32)),
-                      tmp_path / "m.npz")
+    clip = _motion_clip(tmp_path / "m.npz", 30, raise_right_arm=True)
     video = tmp_path / "track.mp4"
     assert main(["robot", "track", str(clip), "--headless", "--push", "20", "--video", str(video)]) == 0
     out = capsys.readouterr().out

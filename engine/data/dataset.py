@@ -218,6 +218,17 @@ def narrated_moments(texts: list[TextSegment]) -> list[tuple[float, float, tuple
     return [(start, end, tuple(sentences)) for start, end, sentences in moments]
 
 
+def moment_crops(clip: Clip) -> list[tuple[int, int, tuple[str, ...]]]:
+    """The narrated moments of a window worth a crop of their own: [(start, stop) frames,
+    paraphrases] for each moment of at least MIN_SEGMENT_S that is shorter than the window."""
+    crops = []
+    for start_s, end_s, paraphrases in narrated_moments(clip.texts):
+        a, b = max(round(start_s * clip.fps), 0), min(round(end_s * clip.fps) + 1, clip.n_frames)
+        if MIN_SEGMENT_S * clip.fps <= b - a < clip.n_frames:
+            crops.append((a, b, paraphrases))
+    return crops
+
+
 def window_captions(texts: list[TextSegment]) -> tuple[str, ...]:
     """Captions of a whole window: one moment's paraphrases as they are; several moments
     told in time order, "A, then B, then C" (one caption per paraphrase of the

@@ -117,6 +117,17 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("clip", type=Path, help="clip to render (.npz)")
     show.add_argument("--out", type=Path, required=True, help="video to write (.mp4)")
 
+    sub_ = _add(data_sub, "subset", help="copy the clips whose narration matches a pattern into a new dataset",
+        description="Make a dataset of the clips of SRC with a narration matching --text (a case-insensitive\n"
+        "regular expression), each in its own split, hard-linked (or copied) into OUT with a manifest.\n"
+        "Mix it into training with a weight to oversample what it names, e.g.\n"
+        "  egoprimo data subset data/synth --text '\\b(left|right)\\b' --out data/sides\n"
+        "  egoprimo train --data data/synth:0.7 --data data/sides:0.3 ...",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub_.add_argument("src", type=Path, help="source dataset folder (manifest.json)")
+    sub_.add_argument("--text", required=True, help="regular expression a narration must match (case-insensitive)")
+    sub_.add_argument("--out", type=Path, required=True, help="dataset folder to write")
+
     dex = _add(data_sub, "export", help="export a clip's motion to BVH (Blender) and/or AMASS-style npz")
     dex.add_argument("clip", type=Path, help="clip to export (.npz)")
     dex.add_argument("--bvh", type=Path, help="BVH file to write (y up, meters: Blender's default import)")
@@ -272,6 +283,10 @@ def main(argv: list[str] | None = None) -> int:
             from app.data_commands import show
 
             return show(args.clip, args.out)
+        if name == "data subset":
+            from app.data_commands import subset
+
+            return subset(args.src, args.text, args.out)
         if name == "data export":
             from app.data_commands import export
 

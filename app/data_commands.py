@@ -116,3 +116,12 @@ def export(clip_path: Path, bvh: Path | None, amass: Path | None) -> int:
     if amass is not None:
         print(f"amass: {write_amass_npz(clip, amass)}")
     return 0
+
+
+def subset(src: Path, text: str, out: Path) -> int:
+    from engine.data.dataset import subset_dataset
+
+    result = subset_dataset(src, out, text)
+    print(f"kept {result.n_clips} of {result.n_scanned} clips (a narration matches {text!r})")
+    print(f"manifest: {result.manifest_path}")
+    return 0

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from conftest import make_clip
-from engine.data.clip import write_clip
+from engine.data.clip import TextSegment, write_clip
 from engine.data.dataset import (
     MANIFEST_FORMAT, T_MAX, assign_split, build_manifest, check_dataset, pad_frames, read_manifest,
-    slice_clip, window_starts, windows, write_manifest,
+    slice_clip, subset_dataset, window_starts, windows, write_manifest,
 )
 from engine.errors import ManifestError
 
@@ -129,3 +129,22 @@ def test_feature_statistics_of_a_split(dataset):
     np.testing.assert_allclose(stats.mean, feats.mean(0), atol=1e-5)
     with pytest.raises(ManifestError, match="the 'test' split is empty"):
         feature_statistics(manifest, "test", progress=False)
+
+
+def test_a_subset_keeps_the_matching_clips_in_their_splits(dataset, tmp_path_factory):
+    side = make_clip(seed=3)
+    write_clip(side.replace(texts=[TextSegment(0.0, 1.0, "turn to the Left")]), dataset / "sub" / "d.npz")
+    write_manifest(build_manifest(dataset, progress=False).manifest)
+    out = tmp_path_factory.mktemp("subset")
+    result = subset_dataset(dataset, out, r"\b(left|right)\b", progress=False)
+    kept = read_manifest(out)
+    assert (result.n_clips, result.n_scanned) == (1, 4)
+    source = {e.path: e for e in read_manifest(dataset).entries}
+    assert [e.path for e in kept.entries] == ["sub/d.npz"] and kept.entries[0] == source["sub/d.npz"]
+    assert kept.clip_path(kept.entries[0]).read_bytes() == (dataset / "sub" / "d.npz").read_bytes()
+    with pytest.raises(ManifestError, match="no clip has a narration matching 'jump'"):
+        subset_dataset(dataset, tmp_path_factory.mktemp("none"), "jump", progress=False)
+    with pytest.raises(ManifestError, match="not a regular expression"):
+        subset_dataset(dataset, out, "(", progress=False)
+    with pytest.raises(ManifestError, match="another folder than its source"):
+        subset_dataset(dataset, dataset, "left", progress=False)

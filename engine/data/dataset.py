@@ -323,3 +323,54 @@ def feature_statistics(manifest: Manifest, split: str = "train", t_max: int = T_
                 yield window_features(w).features
 
     return Normalizer.from_features(features())
+
+
+# ----------------------------------------------------------------------------- subsets
+
+
+@dataclass(frozen=True)
+class SubsetResult:
+    manifest_path: Path
+    n_clips: int  # clips kept
+    n_scanned: int  # clips looked at
+
+
+def subset_dataset(source: str | Path, out: str | Path, text_pattern: str, progress: bool = True) -> SubsetResult:
+    """A new dataset of the clips of `source` with a narration matching `text_pattern` (a
+    regular expression, case-insensitive), each in its source split.
+
+    The clips are hard-linked into `out` (copied across file systems) under their own
+    relative paths, so features cached by content are found again. Mixed into training
+    with a weight (`--data SRC:0.7 --data OUT:0.3`), it oversamples what the pattern names,
+    e.g. narrations with "left" or "right"."""
+    import re
+    import shutil
+
+    try:
+        pattern = re.compile(text_pattern, re.IGNORECASE)
+    except re.error as err:
+        raise ManifestError(None, "--text", f"{text_pattern!r} is not a regular expression: {err}") from None
+    manifest = read_manifest(source)
+    out = Path(out)
+    if out.resolve() == manifest.root.resolve():
+        raise ManifestError(out, "<folder>", "the subset must go to another folder than its source")
+    out.mkdir(parents=True, exist_ok=True)
+    kept = []
+    narrated = [e for e in manifest.entries if e.streams.get("text")]
+    for entry in tqdm(narrated, desc=f"subset of {manifest.root}", unit="clip", disable=not progress):
+        clip = read_clip(manifest.clip_path(entry), load_frames=False)
+        if not any(pattern.search(s.text) for s in clip.texts):
+            continue
+        target = out / entry.path
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if not target.exists():
+            try:
+                os.link(manifest.clip_path(entry), target)
+            except OSError:
+                shutil.copy2(manifest.clip_path(entry), target)
+        kept.append(entry)
+    if not kept:
+        raise ManifestError(manifest.root / MANIFEST_NAME, "clips",
+                            f"no clip has a narration matching {text_pattern!r}; nothing written")
+    path = write_manifest(Manifest(out, tuple(kept)))
+    return SubsetResult(path, len(kept), len(manifest.entries))

@@ -226,7 +226,10 @@ def build_parser() -> argparse.ArgumentParser:
         "Retarget an SMPL motion clip to the G1, then run it in MuJoCo under the placo whole-body\n"
         "dynamics QP (robot/control.py, 250 Hz, physics 500 Hz). Prints the tracking error (robot\n"
         "keypoints vs the retargeted reference, cm), foot slip, QP failures, `falls: N` and the\n"
-        "real-time factor. The feet stay planted: stepping (walks, turns, kicks) is not built yet."),
+        "real-time factor. A reference that walks, turns or side-steps is followed by stepping\n"
+        "(robot/stepping.py: footsteps toward where its feet land, placo's walk pattern, 0.1 m steps\n"
+        "at the robot's own pace; the arms hold the stand pose meanwhile), then the path error; other\n"
+        "references keep the feet planted (kicks in single support are not built yet)."),
         formatter_class=argparse.RawDescriptionHelpFormatter)
     tr.add_argument("motion", type=Path, help="SMPL motion clip (.npz)")
     tr.add_argument("--headless", action="store_true", help="no browser view")

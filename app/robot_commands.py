@@ -85,11 +85,8 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
                                                        interactions=contact_interactions(joints, clip.scene, clip.fps))
     if not headless:
         print("egoprimo robot track: the live browser view is not built yet; running headless", file=sys.stderr)
-    walked_m = float(np.linalg.norm(reference.root_pos[-1, :2] - reference.root_pos[0, :2]))
-    print("controller: placo whole-body dynamics QP, 250 Hz, feet planted (stepping is not built yet)")
-    if walked_m > 0.3:
-        print(f"note: the reference walks {walked_m:.2f} m; the robot keeps its feet planted and follows the "
-              "rest of the body (issue 7: stepping)")
+    print("controller: placo whole-body dynamics QP, 250 Hz; a reference that walks is followed by stepping "
+          "(placo footsteps + walk pattern), otherwise the feet stay planted")
     sim = SimulatedG1(realtime=False)
     pelvis = sim._mujoco.mj_name2id(sim.model, sim._mujoco.mjtObj.mjOBJ_BODY, "pelvis")
     frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -105,7 +102,12 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
     result = track(sim, reference, on_tick=on_tick, progress=True)
     elapsed_s = time.perf_counter() - started
     key_cm = 100 * result.keypoint_error_m
-    print(f"tracked {reference.n_frames / reference.fps:.2f} s in {elapsed_s:.1f} s "
+    if result.footsteps:
+        print(f"stepping: {result.footsteps} footsteps at the robot's own pace ({result.time_s[-1]:.1f} s for the "
+              f"reference's {(reference.n_frames - 1) / reference.fps:.1f} s); the pelvis stayed within "
+              f"{100 * result.path_error_m:.1f} cm of the reference's path and ended {100 * result.end_error_m:.1f} cm "
+              f"and {result.end_yaw_error_deg:.1f} deg from its end; the arms hold the stand pose while stepping")
+    print(f"tracked {result.time_s[-1]:.2f} s in {elapsed_s:.1f} s "
           f"(real-time factor {result.real_time_factor:.2f})" + (f", pushed {push_n:g} N forward at the pelvis "
                                                                   f"for {PUSH_DURATION_S:g} s at {PUSH_START_S:g} s"
                                                                   if push_n else ""))
@@ -120,7 +122,7 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
     if video is not None:
         from robot.video import render_robot_video
 
-        n = min(len(frames), reference.n_frames)
+        n = len(frames)
         done = RobotMotion(fps=VIDEO_FPS, root_pos=np.stack([f[0] for f in frames[:n]]),
                            root_quat_wxyz=np.stack([f[1] for f in frames[:n]]),
                            joint_pos=np.stack([f[2] for f in frames[:n]]), contacts=np.zeros((n, 2), bool))
@@ -128,7 +130,8 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
         yaw = (yaw_of(rot.quat_wxyz_to_matrix(done.root_quat_wxyz[0]))
                - yaw_of(rot.quat_wxyz_to_matrix(reference.root_quat_wxyz[0])))
         R = rot.rotation_about_z(np.array(yaw))
-        skeleton = (joints[:n] - np.r_[reference.root_pos[0, :2], 0.0]) @ R.T + np.r_[done.root_pos[0, :2], 0.0]
+        held = joints[np.minimum(np.arange(n), len(joints) - 1)]  # the reference holds its last frame while the robot walks on
+        skeleton = (held - np.r_[reference.root_pos[0, :2], 0.0]) @ R.T + np.r_[done.root_pos[0, :2], 0.0]
         path = render_robot_video(done, video, reference_joints=skeleton, title="simulated, whole-body control")
         print(f"video: {path}")
     return 0

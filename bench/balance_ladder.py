@@ -1,7 +1,9 @@
 """Balance ladder of the whole-body QP controller (robot/control.py) on the simulated G1:
 stand, 20 N pushes at the pelvis (front, side), the largest push survived in each
-direction (20..100 N), a squat, and upper-body motions retargeted from synthetic clips
-(wave, raise both hands, clap, punch, squat, bend down), all with the feet planted.
+direction (20..100 N), a squat, upper-body motions retargeted from synthetic clips
+(wave, raise both hands, clap, punch, squat, bend down) with the feet planted, and
+locomotion by stepping: walk 2 m forward then turn 90 degrees, and synthetic walks,
+turns and side steps retargeted (footsteps, path error, end error).
 
 Per row: mean joint tracking error (rad), mean keypoint error (cm), lowest pelvis height,
 foot slip (cm), falls, QP failures, median QP solve time (ms), real-time factor.
@@ -19,11 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from robot.control import ControllerConfig, WholeBodyController, stand_motion, track, trunk_tilt_deg
+from robot.control import ControllerConfig, WholeBodyController, stand_motion, track, trunk_tilt_deg, walk_motion
 from robot.robot_csv import RobotMotion
 from robot.sim import SimulatedG1
 
 CLIP_MOTIONS = ("wave", "raise_both_hands", "clap", "punch", "squat", "bend_down")
+LOCOMOTION_MOTIONS = ("walk_forward", "walk_backward", "turn_left", "turn_right", "side_step")
 PUSH_START_S, PUSH_DURATION_S, PUSH_SETTLE_S = 1.0, 0.2, 2.0
 PUSH_LADDER_N = tuple(range(20, 101, 10))
 RECOVERED_TILT_DEG, RECOVERED_PELVIS_M = 10.0, 0.7  # after settling, a survived push stands like this
@@ -92,6 +95,8 @@ def main() -> int:
     parser.add_argument("--skip-push-search", action="store_true", help="do not search the largest push")
     parser.add_argument("--motions", nargs="*", default=list(CLIP_MOTIONS), choices=CLIP_MOTIONS,
                         help="which synthetic motions to retarget and track")
+    parser.add_argument("--locomotion", nargs="*", default=list(LOCOMOTION_MOTIONS), choices=LOCOMOTION_MOTIONS,
+                        help="which synthetic locomotion clips to retarget and follow by stepping")
     parser.add_argument("--out", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args()
 
@@ -118,6 +123,13 @@ def main() -> int:
         motion = clip_motion(skill, args.seed, args.clip_s)
         retarget_s = time.perf_counter() - start
         add(f"{skill} (retargeted)", track(sim, motion, ctrl), **{"retarget (s)": retarget_s})
+
+    add("walk 2 m forward, turn 90 deg (stepping)", track(sim, walk_motion(sim, 2.0, 90.0), ctrl))
+    for skill in args.locomotion:
+        start = time.perf_counter()
+        motion = clip_motion(skill, args.seed, args.clip_s)
+        retarget_s = time.perf_counter() - start
+        add(f"{skill} (retargeted, stepping)", track(sim, motion, ctrl), **{"retarget (s)": retarget_s})
 
     keys = list(dict.fromkeys(k for row in rows for k in row))
     print("| " + " | ".join(keys) + " |")

@@ -87,7 +87,9 @@ class ControllerConfig:
     foot_priority: str = "soft"
     foot_position_weight: float = 1e3
     foot_orientation_weight: float = 1e3
-    swing_foot_weight: float = 1e2  # a foot whose contact is off (no stepping in stage 1)
+    swing_foot_weight: float = 1e2  # a foot whose contact is off while the feet stay planted
+    step_swing_weight: float = 1e3  # a step's swing foot following the walk pattern
+    touchdown_reach_m: float = 0.01  # a step's foot that should be down but is not reaches this far below the floor
     foot_kp: float = 1000.0
     sole_length_m: float = 0.18  # CoP rectangle (the sole box is 0.208 x 0.0756 m)
     sole_width_m: float = 0.065
@@ -100,6 +102,8 @@ class ControllerConfig:
     com_z_kp: float = 100.0
     dcm_gain_1_s: float = 20.0  # capture-point law: d(xi)/dt = -k (xi - xi_ref)
     support_margin_m: float = 0.02  # the commanded ZMP and the CoM target stay this far inside the soles
+    step_dcm_gain_1_s: float = 3.0  # the capture-point law's gain while walking (it tracks the plan's)
+    step_support_margin_m: float = 0.01  # ... and its ZMP margin
     com_z_offset_range_m: tuple[float, float] = (-0.25, 0.05)  # the reference's CoM height offset is clipped to this
     # torso and posture
     torso_weight: float = 1.0
@@ -124,7 +128,7 @@ class ControllerConfig:
         if self.physics_steps_per_tick < 1:
             raise ValueError(f"ControllerConfig.physics_steps_per_tick must be >= 1, got {self.physics_steps_per_tick}")
         positive = ("foot_position_weight", "foot_orientation_weight", "swing_foot_weight", "sole_length_m",
-                    "sole_width_m", "friction_coefficient", "com_xy_weight", "com_z_weight", "com_z_kp",
+                    "sole_width_m", "friction_coefficient", "step_swing_weight", "step_dcm_gain_1_s", "com_xy_weight", "com_z_weight", "com_z_kp",
                     "dcm_gain_1_s", "torso_weight", "torso_kp", "posture_weight", "posture_kp",
                     "max_trunk_tilt_deg", "min_pelvis_height_m", "fall_after_failures_s")
         bad = {n: getattr(self, n) for n in positive if not (math.isfinite(getattr(self, n)) and getattr(self, n) > 0)}
@@ -147,6 +151,22 @@ class FallEvent:
     reason: str
     trunk_tilt_deg: float
     pelvis_height_m: float
+
+
+@dataclass(frozen=True)
+class StepTargets:
+    """Where a walk wants the feet and the balance at one instant (world frame), from a
+    walk pattern (robot.stepping.WalkPlan.targets). supports: (left, right) feet the plan
+    stands on; a supporting foot stays where it touched down, a swinging one follows
+    T_world_sole / v_world_sole_m_s. dcm_xy_m / zmp_xy_m: the plan's capture point and
+    ZMP, which the capture-point law tracks."""
+
+    T_world_sole: tuple[np.ndarray, np.ndarray]  # (4, 4) left, right sole-centre targets
+    v_world_sole_m_s: tuple[np.ndarray, np.ndarray]  # (3,) their velocities
+    supports: tuple[bool, bool]
+    dcm_xy_m: np.ndarray  # (2,)
+    zmp_xy_m: np.ndarray  # (2,)
+    R_world_trunk: np.ndarray  # (3, 3)
 
 
 def trunk_tilt_deg(base_quat_wxyz: np.ndarray) -> float:
@@ -209,6 +229,22 @@ def load_g1_placo_with_soles():
     for name in g1.JOINT_NAMES:
         robot.set_rotor_inertia(name, g1.ARMATURE_KG_M2)
     return robot
+
+
+def _check_step_targets(steps: StepTargets) -> None:
+    """Raise ControlReferenceError naming the first StepTargets field of a wrong shape or non-finite."""
+    values = {"steps.T_world_sole": (np.asarray(steps.T_world_sole, float), (2, 4, 4)),
+              "steps.v_world_sole_m_s": (np.asarray(steps.v_world_sole_m_s, float), (2, 3)),
+              "steps.dcm_xy_m": (np.asarray(steps.dcm_xy_m, float), (2,)),
+              "steps.zmp_xy_m": (np.asarray(steps.zmp_xy_m, float), (2,)),
+              "steps.R_world_trunk": (np.asarray(steps.R_world_trunk, float), (3, 3))}
+    for name, (array, shape) in values.items():
+        if array.shape != shape:
+            raise ControlReferenceError(name, f"must have shape {shape}, got {array.shape}")
+        if not np.all(np.isfinite(array)):
+            raise ControlReferenceError(name, f"non-finite values at flat indices {np.flatnonzero(~np.isfinite(array)).tolist()}")
+    if len(steps.supports) != 2 or not any(steps.supports):
+        raise ControlReferenceError("steps.supports", f"must be (left, right) with at least one foot down, got {steps.supports}")
 
 
 def _clamp_to_polygon(p: np.ndarray, polygon: np.ndarray) -> np.ndarray:
@@ -278,6 +314,7 @@ class WholeBodyController:
         self._com_offset = np.zeros(3)
         self._R_world_torso_ref = np.eye(3)
         self._contacts_ref = (True, True)
+        self._steps: StepTargets | None = None
         self._last_tau = np.zeros(len(g1.JOINT_NAMES))
         self._last_qp_tau: np.ndarray | None = None
         self._hold_q: np.ndarray | None = None
@@ -285,6 +322,7 @@ class WholeBodyController:
         self.fall: FallEvent | None = None
         self.com_stand_m = np.zeros(3)
         self.T_world_sole_start: dict[str, np.ndarray] = {}
+        self._planted: dict[str, np.ndarray] = {}  # side -> where a supporting sole is held (it touched down there)
 
     # -- the QP, built once from named tasks
     def _build_solver(self) -> None:
@@ -348,6 +386,7 @@ class WholeBodyController:
             T = self._placo.flatten_on_floor(self.robot.get_T_world_frame(frame))
             T[2, 3] = 0.0
             self.T_world_sole_start[side] = T
+            self._planted[side] = T.copy()
             self.tasks.feet[side].T_world_frame = T
             self.tasks.contacts[side].active = True
         self.com_stand_m = self.robot.com_world().copy()
@@ -357,6 +396,7 @@ class WholeBodyController:
         yaw = yaw_of(self.robot.get_T_world_frame("pelvis")[:3, :3])
         self._R_world_torso_ref = rot.rotation_about_z(yaw)
         self._contacts_ref = (True, True)
+        self._steps = None
         self._last_tau = np.zeros(len(g1.JOINT_NAMES))
         self._last_qp_tau: np.ndarray | None = None  # the last successful solve's torques
         self._hold_q = None
@@ -366,14 +406,17 @@ class WholeBodyController:
     # -- the reference
     def set_reference(self, q_ref_joints: np.ndarray, qd_ref_joints: np.ndarray | None = None,
                       com_offset_m: np.ndarray | None = None, R_world_torso: np.ndarray | None = None,
-                      contacts: Sequence[bool] = (True, True)) -> None:
+                      contacts: Sequence[bool] = (True, True), steps: StepTargets | None = None) -> None:
         """What to track from the next step on. q_ref_joints: (29,) rad, JOINT_NAMES order
         (clipped to the joint limits); qd_ref_joints: (29,) rad/s (default 0);
         com_offset_m: (3,) CoM target minus the standing CoM of `reset` (world; z clipped to
         `com_z_offset_range_m`, xy clamped inside the support polygon); R_world_torso:
         (3, 3) torso orientation (default upright, the heading at reset); contacts:
         (left, right) feet in support (a foot whose contact is off keeps its task, lighter;
-        its contact comes back on only once it touches). Raises ControlReferenceError,
+        its contact comes back on only once it touches); steps: a walk's targets at this
+        instant (StepTargets: its supports replace `contacts`, its swing feet, capture
+        point and trunk orientation replace the planted feet, the standing CoM and
+        R_world_torso). Raises ControlReferenceError,
         naming the field, on a wrong shape or a non-finite value; the previous reference stays."""
         n = len(g1.JOINT_NAMES)
         fields = {"q_ref_joints": (q_ref_joints, (n,)), "qd_ref_joints": (qd_ref_joints, (n,)),
@@ -392,6 +435,9 @@ class WholeBodyController:
                          if shape == (n,) else f"flat indices {bad.tolist()}")
                 raise ControlReferenceError(name, f"non-finite values at {where}")
             checked[name] = array
+        if steps is not None:
+            _check_step_targets(steps)
+            contacts = steps.supports
         contacts = tuple(bool(c) for c in contacts)
         if len(contacts) != 2:
             raise ControlReferenceError("contacts", f"must be (left, right), got {contacts}")
@@ -403,6 +449,7 @@ class WholeBodyController:
         if checked["R_world_torso"] is not None:
             self._R_world_torso_ref = checked["R_world_torso"]
         self._contacts_ref = contacts
+        self._steps = steps
 
     # -- safety
     def estop(self) -> None:
@@ -463,21 +510,37 @@ class WholeBodyController:
         return self._finish(tau)
 
     def _update_targets(self, state: RobotState) -> None:
-        c, t = self.config, self.tasks
+        c, t, steps = self.config, self.tasks, self._steps
         feet_down = state.foot_contact
         active = []
-        for i, side in enumerate(SIDES):
-            contact = t.contacts[side]
+        for i, (side, frame) in enumerate(zip(SIDES, SOLE_FRAMES)):
+            contact, task = t.contacts[side], t.feet[side]
+            was_active = contact.active
             # a contact switches on at measured touchdown, never on the clock
             contact.active = self._contacts_ref[i] and (contact.active or bool(feet_down[i]))
-            w_pos, w_ori = ((c.foot_position_weight, c.foot_orientation_weight) if contact.active
-                            else (c.swing_foot_weight, c.swing_foot_weight))
-            t.feet[side].configure(f"{side}_foot", c.foot_priority, w_pos, w_ori)
+            if contact.active and not was_active:  # touchdown: the foot is held where it landed
+                T = self._placo.flatten_on_floor(self.robot.get_T_world_frame(frame))
+                T[2, 3] = 0.0
+                self._planted[side] = T
+            if contact.active or steps is None:
+                task.T_world_frame = self._planted[side]
+                task.position().dtarget_world = np.zeros(3)
+                w_pos, w_ori = ((c.foot_position_weight, c.foot_orientation_weight) if contact.active
+                                else (c.swing_foot_weight, c.swing_foot_weight))
+            else:  # a step's swing foot follows the plan; once the plan has it down, it reaches below the floor
+                T = steps.T_world_sole[i].copy()
+                if steps.supports[i]:
+                    T[2, 3] = -c.touchdown_reach_m
+                task.T_world_frame = T
+                task.position().dtarget_world = np.asarray(steps.v_world_sole_m_s[i], float)
+                w_pos = w_ori = c.step_swing_weight
+            task.configure(f"{side}_foot", c.foot_priority, w_pos, w_ori)
             active.append(contact.active)
         if not any(active):  # never leave the QP without support while the robot stands
             for side in SIDES:
                 t.contacts[side].active = True
-        polygon = self._support_polygon(margin_m=c.support_margin_m)
+        margin = c.support_margin_m if steps is None else c.step_support_margin_m
+        polygon = self._support_polygon(margin_m=margin)
         com = self.robot.com_world()
         dcom = self.robot.com_jacobian() @ self.robot.state.qd
         offset_z = float(np.clip(self._com_offset[2], *c.com_z_offset_range_m))
@@ -485,13 +548,18 @@ class WholeBodyController:
         com_ref[:2] = _clamp_to_polygon(com_ref[:2], polygon)
         omega = math.sqrt(GRAVITY_M_S2 / max(com[2], 0.2))
         dcm = com[:2] + dcom[:2] / omega
-        zmp = _clamp_to_polygon(dcm + (c.dcm_gain_1_s / omega) * (dcm - com_ref[:2]), polygon)
+        # capture-point law: d(xi)/dt = d(xi_ref)/dt - k (xi - xi_ref); standing, xi_ref = zmp_ref = the CoM target
+        if steps is None:
+            dcm_ref, zmp_ref, gain = com_ref[:2], com_ref[:2], c.dcm_gain_1_s
+        else:
+            dcm_ref, zmp_ref, gain = steps.dcm_xy_m, steps.zmp_xy_m, c.step_dcm_gain_1_s
+        zmp = _clamp_to_polygon(zmp_ref + (1.0 + gain / omega) * (dcm - dcm_ref), polygon)
         t.com_xy.target_world = com
         t.com_xy.dtarget_world = dcom
         t.com_xy.ddtarget_world = np.array([*(omega ** 2 * (com[:2] - zmp)), 0.0])
         t.com_z.target_world = com_ref
         t.com_z.dtarget_world = np.zeros(3)
-        t.torso.R_world_frame = self._R_world_torso_ref
+        t.torso.R_world_frame = self._R_world_torso_ref if steps is None else steps.R_world_trunk
         for name, q, qd in zip(g1.JOINT_NAMES, self._q_ref, self._qd_ref):
             t.posture.set_joint(name, float(q), float(qd), 0.0)
 
@@ -590,9 +658,12 @@ class TrackResult:
     """What `track` measured. Per control tick: joint_error_rad (mean |q - q_ref| over the
     29 joints), keypoint_error_m (mean distance of KEYPOINT_FRAMES to the reference's,
     the reference moved onto the robot's start pose), pelvis_height_m. Summary: foot slip
-    (largest horizontal drift of a planted sole, m), falls, QP failures (first solves),
-    relaxed solves, PD fallbacks, solve time median (ms), real-time factor (simulated s
-    per wall s)."""
+    (largest horizontal drift of a supporting sole from where it touched down, m), falls,
+    QP failures (first solves), relaxed solves, PD fallbacks, solve time median (ms),
+    real-time factor (simulated s per wall s). When the reference walks: footsteps taken
+    by the plan, path_error_m (largest distance of the robot's pelvis from the reference
+    pelvis's path on the floor; the robot keeps its own pace, so time is not compared) and
+    end_error_m / end_yaw_error_deg (the robot's final pelvis against the reference's)."""
 
     time_s: np.ndarray  # (N,)
     joint_error_rad: np.ndarray  # (N,)
@@ -606,14 +677,22 @@ class TrackResult:
     pd_fallbacks: int
     solve_time_median_ms: float
     real_time_factor: float
+    footsteps: int = 0
+    path_error_m: float = float("nan")
+    end_error_m: float = float("nan")
+    end_yaw_error_deg: float = float("nan")
 
     def row(self) -> dict[str, float | int]:
         """The summary as a table row."""
-        return {"joint err (rad)": float(np.mean(self.joint_error_rad)),
-                "keypoint err (cm)": 100 * float(np.mean(self.keypoint_error_m)),
-                "min pelvis z (m)": float(np.min(self.pelvis_height_m)),
-                "foot slip (cm)": 100 * self.foot_slip_m, "falls": self.falls, "QP failures": self.qp_failures,
-                "solve median (ms)": self.solve_time_median_ms, "real-time factor": self.real_time_factor}
+        row = {"joint err (rad)": float(np.mean(self.joint_error_rad)),
+               "keypoint err (cm)": 100 * float(np.mean(self.keypoint_error_m)),
+               "min pelvis z (m)": float(np.min(self.pelvis_height_m)),
+               "foot slip (cm)": 100 * self.foot_slip_m, "falls": self.falls, "QP failures": self.qp_failures,
+               "solve median (ms)": self.solve_time_median_ms, "real-time factor": self.real_time_factor}
+        if self.footsteps:
+            row.update({"footsteps": self.footsteps, "path err (cm)": 100 * self.path_error_m,
+                        "end err (cm)": 100 * self.end_error_m, "end yaw err (deg)": self.end_yaw_error_deg})
+        return row
 
 
 class _Reference:
@@ -635,18 +714,28 @@ class _Reference:
         self.com = np.zeros((n, 3))
         self.R_world_torso = np.zeros((n, 3, 3))
         self.keypoints = np.zeros((n, len(KEYPOINT_FRAMES), 3))
+        self.soles = np.zeros((n, 2, 4, 4))  # (left, right) sole-centre poses
+        self.pelvis = np.zeros((n, 3))
         for k in range(n):
             q = robot.state.q.copy()
             q[0:3] = R_align @ (root[k] - root[0]) + np.array([p_world_pelvis0[0], p_world_pelvis0[1], root[0, 2]])
             w, x, y, z = rot.matrix_to_quat_wxyz(R_align @ np.asarray(rot.quat_wxyz_to_matrix(quats[k])))
             q[3:7] = (x, y, z, w)
+            self.pelvis[k] = q[0:3]
             q[q_idx] = self.joint_pos[k]
             robot.state.q = q
             robot.update_kinematics()
             self.com[k] = robot.com_world()
             self.R_world_torso[k] = robot.get_T_world_frame("torso_link")[:3, :3]
             self.keypoints[k] = [robot.get_T_world_frame(f)[:3, 3] for f in KEYPOINT_FRAMES]
+            self.soles[k] = [robot.get_T_world_frame(f) for f in SOLE_FRAMES]
         self.duration_s = (n - 1) / self.fps
+
+    def steps(self, min_move_m: float = 0.05, min_turn_rad: float = math.radians(10.0)) -> bool:
+        """Whether the reference walks: a sole ends up min_move_m away or min_turn_rad turned."""
+        moves = np.linalg.norm(self.soles[-1, :, :2, 3] - self.soles[0, :, :2, 3], axis=-1)
+        turns = [abs(yaw_of(self.soles[-1, i, :3, :3].T @ self.soles[0, i, :3, :3])) for i in range(2)]
+        return bool(moves.max() >= min_move_m or max(turns) >= min_turn_rad)
 
     def at(self, t_s: float) -> tuple[int, float]:
         """(frame index, fraction to the next) at time t_s (clamped to the motion)."""
@@ -677,36 +766,85 @@ def stand_motion(sim: SimulatedG1, duration_s: float, fps: float = 50.0) -> Robo
                        joint_pos=np.repeat(sim.stand_joint_pos_rad[None], n, 0), contacts=np.ones((n, 2), bool))
 
 
+def walk_motion(sim: SimulatedG1, forward_m: float, turn_deg: float, walk_s: float = 8.0, turn_s: float = 4.0,
+                fps: float = 50.0) -> RobotMotion:
+    """The stand pose carried forward_m straight ahead over walk_s, then turned by turn_deg
+    (left positive) over turn_s, as a RobotMotion: a locomotion reference whose feet slide
+    with the pelvis (no footsteps of its own), so stepping walks to where its feet end."""
+    n = int(round((walk_s + turn_s) * fps)) + 1
+    base = stand_motion(sim, walk_s + turn_s, fps)
+    t = np.arange(n) / fps
+    along = forward_m * np.clip(t / walk_s, 0.0, 1.0)
+    yaw = math.radians(turn_deg) * np.clip((t - walk_s) / turn_s, 0.0, 1.0)
+    R0 = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(base.root_quat_wxyz[0], float)))
+    heading = rot.rotation_about_z(yaw_of(R0))[:, 0]
+    root = base.root_pos[:n].copy()
+    root[:, :2] += along[:, None] * heading[None, :2]
+    quats = np.array([rot.matrix_to_quat_wxyz(rot.rotation_about_z(float(a)) @ R0) for a in yaw])
+    return RobotMotion(fps=fps, root_pos=root, root_quat_wxyz=quats, joint_pos=base.joint_pos[:n],
+                       contacts=np.ones((n, 2), bool))
+
+
 def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController | None = None,
           ramp_in_s: float = 0.5, follow_contacts: bool = False, com_xy_from_reference: bool = False,
-          on_tick: Callable[[SimulatedG1, float], None] | None = None, progress: bool = False) -> TrackResult:
+          on_tick: Callable[[SimulatedG1, float], None] | None = None, progress: bool = False,
+          stepping: bool | None = None, step_config=None, settle_s: float = 1.5,
+          arm_share_while_stepping: float = 0.0) -> TrackResult:
     """Run the closed loop (sim.step(physics_steps_per_tick) per tick, 250 Hz by default)
     over a retargeted `motion`, from the `stand` keyframe.
 
-    Stage 1: the feet stay planted (`follow_contacts` False: both contacts on); the
-    joints follow the reference through the posture task, the torso its orientation, and
-    the reference CoM's height offset from its first frame drives the CoM height (and,
-    with `com_xy_from_reference`, its xy offset too, clamped inside the soles; off by
-    default: the retargeted squat's CoM sits back 6 cm and that tipped the robot over
-    backwards), the CoM xy otherwise stays where it stood. The reference is blended in from the standing pose over
-    `ramp_in_s`. A fall is counted and recovered by resetting the simulation (the
-    reference goes on). on_tick(sim, t_s) runs before each tick (pushes, say)."""
+    A reference that walks, turns or side-steps (`stepping` None: decided from the
+    reference's soles; True / False to force it) is followed by stepping
+    (robot.stepping): footsteps toward where the reference's feet land, a walk pattern,
+    swing feet and the capture point tracked by the QP; the legs and the waist hold the
+    stand pose (the trunk turns with the walk) and the arms move `arm_share_while_stepping`
+    of the way from the stand pose to the reference's (default 0: the human arm swing,
+    at the human's faster pace, tipped the robot over within 20 s of walking even at 0.3);
+    the run lasts until the walk is done
+    plus `settle_s`. Otherwise the feet stay planted (`follow_contacts` False: both
+    contacts on); the joints follow the reference through the posture task, the torso its
+    orientation, and the reference CoM's height offset from its first frame drives the CoM
+    height (and, with `com_xy_from_reference`, its xy offset too, clamped inside the
+    soles; off by default: the retargeted squat's CoM sits back 6 cm and that tipped the
+    robot over backwards), the CoM xy otherwise stays where it stood. The reference is
+    blended in from the standing pose over `ramp_in_s`. A fall is counted and recovered by
+    resetting the simulation (the reference, and the walk, start again from there).
+    on_tick(sim, t_s) runs before each tick (pushes, say)."""
+    from robot.stepping import StepConfig, WalkPlanError, plan_walk, waypoints_from_soles
+
     controller = controller or WholeBodyController()
+    step_config = step_config or StepConfig()
     dt = controller.config.control_dt_s
     sim.reset()
     state = sim.observe()
     controller.reset(state)
     R0 = controller.robot.get_T_world_frame("pelvis")[:3, :3].copy()
     ref = _Reference(motion, R0, np.asarray(state.base_pos_m, float))
-    keypoint_ids = KEYPOINT_FRAMES
-    n_ticks = int(round(ref.duration_s / dt)) + 1
+    stepping = ref.steps() if stepping is None else stepping
+    waypoints = waypoints_from_soles(ref.soles, ref.contacts, step_config) if stepping else []
+
+    def new_plan():
+        if not waypoints:
+            return None
+        soles = [controller.robot.get_T_world_frame(f) for f in SOLE_FRAMES]
+        try:
+            return plan_walk(soles[0], soles[1], controller.robot.com_world(), waypoints, step_config,
+                             q_robot=controller.robot.state.q)
+        except WalkPlanError as error:
+            log.warning("track: %s; the feet stay planted", error)
+            return None
+
+    plan = new_plan()
+    duration_s = ref.duration_s if plan is None else max(ref.duration_s, plan.duration_s + settle_s)
+    n_ticks = int(round(duration_s / dt)) + 1
+    # while stepping, the feet tasks move the legs and the walk pattern turns the trunk: legs and waist hold the stand pose
+    legs = np.array(["hip" in n or "knee" in n or "ankle" in n or "waist" in n for n in g1.JOINT_NAMES])
     stats0 = (controller.stats.qp_failures, controller.stats.relaxed_solves, controller.stats.pd_fallbacks,
               len(controller.stats.solve_times_s))
     q_stand = np.asarray(state.joint_pos_rad, float)
     R_torso_start = controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
-    times, joint_err, key_err, pelvis_z, events = [], [], [], [], []
+    times, joint_err, key_err, pelvis_z, pelvis_xy, events = [], [], [], [], [], []
     slip = 0.0
-    soles0 = controller.sole_positions_m()
     ticks = range(n_ticks)
     if progress:
         from tqdm import tqdm
@@ -721,47 +859,72 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
         state = sim.observe()
         alpha = min(1.0, (t_s - t_start_s) / ramp_in_s) if ramp_in_s > 0 else 1.0
         alpha = alpha * alpha * (3 - 2 * alpha)
-        q_ref = ref.lerp(ref.joint_pos, t_s)
-        k_ref, _ = ref.at(t_s)
+        t_ref = t_s - t_start_s
+        q_ref = ref.lerp(ref.joint_pos, t_ref)
+        k_ref, _ = ref.at(t_ref)
+        steps = plan.targets(t_ref) if plan is not None else None
         contacts = tuple(ref.contacts[k_ref]) if follow_contacts else (True, True)
         if not any(contacts):
             contacts = (True, True)
-        com_offset = ref.lerp(ref.com, t_s) - ref.com[0]
-        if not com_xy_from_reference:
+        com_offset = ref.lerp(ref.com, t_ref) - ref.com[0]
+        if not com_xy_from_reference or steps is not None:
             com_offset[:2] = 0.0
+        q_target = (1 - alpha) * q_stand + alpha * q_ref
+        qd_target = alpha * ref.lerp(ref.joint_vel, t_ref)
+        if steps is not None:
+            share = np.where(legs, 0.0, arm_share_while_stepping)
+            q_target = controller.stand_joint_pos_rad + share * (q_target - controller.stand_joint_pos_rad)
+            qd_target = share * qd_target
+            com_offset[2] = 0.0
         controller.set_reference(
-            (1 - alpha) * q_stand + alpha * q_ref, alpha * ref.lerp(ref.joint_vel, t_s),
+            q_target, qd_target,
             com_offset_m=alpha * com_offset,
             R_world_torso=_blend_rotation(R_torso_start, ref.R_world_torso[k_ref], alpha),
-            contacts=contacts)
+            contacts=contacts, steps=steps)
         tau = controller.step(state)
         # measurements of the state the controller just loaded
         times.append(t_s)
         joint_err.append(float(np.mean(np.abs(np.asarray(state.joint_pos_rad) - q_ref))))
-        robot_kp = np.array([controller.robot.get_T_world_frame(f)[:3, 3] for f in keypoint_ids])
-        key_err.append(float(np.mean(np.linalg.norm(robot_kp - ref.lerp(ref.keypoints, t_s), axis=-1))))
+        robot_kp = np.array([controller.robot.get_T_world_frame(f)[:3, 3] for f in KEYPOINT_FRAMES])
+        key_err.append(float(np.mean(np.linalg.norm(robot_kp - ref.lerp(ref.keypoints, t_ref), axis=-1))))
         pelvis_z.append(float(state.base_pos_m[2]))
-        soles = controller.sole_positions_m()
+        pelvis_xy.append(np.asarray(state.base_pos_m[:2], float).copy())
         if controller.fall is None:
-            slip = max(slip, *(float(np.linalg.norm((soles[s] - soles0[s])[:2])) for s in SIDES))
+            soles = controller.sole_positions_m()
+            for side in SIDES:
+                if controller.tasks.contacts[side].active and bool(state.foot_contact[SIDES.index(side)]):
+                    slip = max(slip, float(np.linalg.norm((soles[side] - controller._planted[side][:3, 3])[:2])))
         if controller.fall is not None:
             events.append(controller.fall)
             log.warning("track: %s; resetting the simulation", controller.last_message)
             sim.reset()
             state = sim.observe()
             controller.reset(state)
-            soles0 = controller.sole_positions_m()
             t_start_s = t_s
             R_torso_start = controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
+            plan = new_plan()
             continue
         sim.act(tau)
         sim.step(controller.config.physics_steps_per_tick)
     wall = time.perf_counter() - wall0
     solve_times = controller.stats.solve_times_s[stats0[3]:]
+    walk = {}
+    if waypoints:
+        path = ref.pelvis[:, :2]
+        xy = np.array(pelvis_xy)
+        gaps = np.linalg.norm(xy[:, None] - path[None], axis=-1).min(axis=1)  # (N,) nearest point of the path
+        state = sim.observe()
+        R_end = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(state.base_quat_wxyz, float)))
+        R_ref_end = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(motion.root_quat_wxyz[-1], float)))
+        yaw_ref_end = yaw_of(R_ref_end) + (yaw_of(R0) - yaw_of(np.asarray(rot.quat_wxyz_to_matrix(
+            np.asarray(motion.root_quat_wxyz[0], float)))))
+        yaw_err = (yaw_of(R_end) - yaw_ref_end + math.pi) % (2 * math.pi) - math.pi
+        walk = dict(footsteps=plan.n_steps if plan is not None else 0, path_error_m=float(gaps.max()),
+                    end_error_m=float(np.linalg.norm(xy[-1] - path[-1])), end_yaw_error_deg=math.degrees(abs(yaw_err)))
     return TrackResult(
         time_s=np.array(times), joint_error_rad=np.array(joint_err), keypoint_error_m=np.array(key_err),
         pelvis_height_m=np.array(pelvis_z), foot_slip_m=slip, falls=len(events), fall_events=tuple(events),
         qp_failures=controller.stats.qp_failures - stats0[0], relaxed_solves=controller.stats.relaxed_solves - stats0[1],
         pd_fallbacks=controller.stats.pd_fallbacks - stats0[2],
         solve_time_median_ms=1e3 * float(np.median(solve_times)) if solve_times else float("nan"),
-        real_time_factor=(n_ticks * dt) / wall if wall > 0 else float("nan"))
+        real_time_factor=(n_ticks * dt) / wall if wall > 0 else float("nan"), **walk)

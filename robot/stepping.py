@@ -1,0 +1,310 @@
+"""Footsteps and walk patterns for the whole-body controller (issue 7, locomotion).
+
+A reference that walks, turns or side-steps is followed by stepping, not by sliding
+the planted feet:
+
+1. `waypoints_from_soles`: where the reference's feet land. At each touchdown of
+   either foot in the reference (a contact run after a swing) the two feet where they
+   last landed, put side by side (same midpoint and heading), are a stance; the
+   waypoints are the fewest stances that keep the walk within
+   `StepConfig.path_tolerance_m` of the stances' path, ending with the last stance.
+2. `plan_walk`: from the robot's measured feet, placo's naive footstep planner goes to
+   each waypoint in turn within the G1's step limits (`StepConfig`), the footsteps are
+   joined (alternating feet), and placo's walk pattern generator (a ZMP preview over a
+   linear inverted pendulum) turns them into timed supports, swing-foot trajectories and
+   a CoM / capture-point / ZMP trajectory.
+3. `WalkPlan.targets(t_s)` -> `robot.control.StepTargets`, what the controller tracks
+   each tick: the swing feet, the capture point and ZMP, the trunk orientation.
+
+The controller switches a contact on at measured touchdown only, holds a supporting
+foot where it landed, and closes the capture-point loop on the measured CoM, so the
+plan is a reference, not a script of the robot's state.
+
+    plan = plan_walk(T_left, T_right, com, [(T_left_goal, T_right_goal)])
+    ctrl.set_reference(q_ref, steps=plan.targets(t_s))
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from engine.errors import EgoPriMoError
+from robot.control import StepTargets, g1_urdf_with_soles
+from robot.retarget import SIDES, yaw_of
+
+Pair = tuple[np.ndarray, np.ndarray]  # (left, right) (4, 4) sole poses, world
+
+
+class WalkPlanError(EgoPriMoError, ValueError):
+    """A walk that cannot be planned (no waypoints, a goal out of reach of the step limits)."""
+
+
+@dataclass(frozen=True)
+class StepConfig:
+    """The walk pattern (placo HumanoidParameters) and the step limits of the G1.
+
+    Durations in s; distances in m (per step, in the support foot's frame); turns in rad
+    per step. The sole rectangle matches ControllerConfig's CoP rectangle."""
+
+    single_support_s: float = 0.5
+    double_support_ratio: float = 0.4  # double support = this x single support
+    start_end_double_support_ratio: float = 2.0  # ... at the start and the end of the walk
+    foot_height_m: float = 0.03  # 0.05 and 0.04 fell in 3 of 10 synthetic walks here, 0.03 in none
+    foot_rise_ratio: float = 0.2  # share of the swing spent rising straight up (and coming down)
+    max_step_forward_m: float = 0.10
+    max_step_backward_m: float = 0.05
+    max_step_side_m: float = 0.05
+    max_turn_rad: float = 0.15
+    sole_length_m: float = 0.18
+    sole_width_m: float = 0.065
+    zmp_margin_m: float = 0.02
+    planner_timesteps: int = 10  # per single support: the ZMP preview's resolution
+    preview_timesteps: int = 48
+    path_tolerance_m: float = 0.10  # waypoints keep the walk this close to the reference's stances' path
+    max_waypoint_steps: int = 200  # a plan with more footsteps than this is refused
+
+    def __post_init__(self):
+        positive = ("single_support_s", "double_support_ratio", "start_end_double_support_ratio", "foot_height_m",
+                    "max_step_forward_m", "max_step_backward_m", "max_step_side_m", "max_turn_rad",
+                    "sole_length_m", "sole_width_m", "path_tolerance_m")
+        bad = {n: getattr(self, n) for n in positive if not (math.isfinite(getattr(self, n)) and getattr(self, n) > 0)}
+        if bad:
+            raise ValueError(f"StepConfig: these must be positive finite numbers: {bad}")
+
+
+@lru_cache(maxsize=1)
+def _planning_urdf() -> tuple[str, str]:
+    """The sole-frame URDF plus the `trunk` frame (at torso_link) placo's HumanoidRobot needs."""
+    root, text = g1_urdf_with_soles()
+    trunk = ('<link name="trunk"/><joint name="trunk_fixed" type="fixed"><origin xyz="0 0 0" rpy="0 0 0"/>'
+             '<parent link="torso_link"/><child link="trunk"/></joint>\n')
+    return root, text.replace("</robot>", trunk + "</robot>")
+
+
+def _planning_robot():
+    """A placo HumanoidRobot of the G1 (kinematics only: the pattern generator reads its frames)."""
+    import placo
+
+    root, text = _planning_urdf()
+    return placo.HumanoidRobot(root, placo.Flags.ignore_collisions, text)
+
+
+def _parameters(config: StepConfig, com_height_m: float, feet_spacing_m: float):
+    import placo
+
+    p = placo.HumanoidParameters()
+    p.single_support_duration = config.single_support_s
+    p.single_support_timesteps = config.planner_timesteps
+    p.double_support_ratio = config.double_support_ratio
+    p.startend_double_support_ratio = config.start_end_double_support_ratio
+    p.planned_timesteps = config.preview_timesteps
+    p.walk_com_height = com_height_m  # constant from t = 0: the measured height, so the plan starts where the robot is
+    p.walk_foot_height = config.foot_height_m
+    p.walk_foot_rise_ratio = config.foot_rise_ratio
+    p.walk_trunk_pitch = 0.0
+    p.foot_length, p.foot_width = config.sole_length_m, config.sole_width_m
+    p.feet_spacing = feet_spacing_m
+    p.zmp_margin = config.zmp_margin_m
+    p.foot_zmp_target_x = p.foot_zmp_target_y = 0.0
+    p.walk_max_dx_forward, p.walk_max_dx_backward = config.max_step_forward_m, config.max_step_backward_m
+    p.walk_max_dy, p.walk_max_dtheta = config.max_step_side_m, config.max_turn_rad
+    return p
+
+
+def flatten_sole(T: np.ndarray) -> np.ndarray:
+    """(4, 4) a sole pose put flat on the floor: its heading kept, z = 0."""
+    T = np.asarray(T, float)
+    yaw = yaw_of(T[:3, :3])
+    out = np.eye(4)
+    out[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    out[:2, 3] = T[:2, 3]
+    return out
+
+
+def _pair_change(a: Pair, b: Pair) -> tuple[float, float]:
+    """(largest sole displacement m, largest heading change rad) between two pairs."""
+    move = max(float(np.linalg.norm(a[i][:2, 3] - b[i][:2, 3])) for i in range(2))
+    turn = max(abs(_wrap(yaw_of(a[i][:3, :3]) - yaw_of(b[i][:3, :3]))) for i in range(2))
+    return move, turn
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def side_by_side(left: np.ndarray, right: np.ndarray) -> Pair:
+    """The stance a pair of soles stands for: both feet side by side about their midpoint,
+    facing their mean heading, as far apart (across that heading) as the pair."""
+    yaw_l, yaw_r = yaw_of(left[:3, :3]), yaw_of(right[:3, :3])
+    heading = yaw_r + 0.5 * _wrap(yaw_l - yaw_r)
+    mid = 0.5 * (left[:3, 3] + right[:3, 3])
+    across = np.array([-math.sin(heading), math.cos(heading), 0.0])  # toward the left foot
+    half = 0.5 * abs(float((left[:3, 3] - right[:3, 3]) @ across))
+    pair = []
+    for sign in (1.0, -1.0):
+        T = np.eye(4)
+        T[:2, :2] = [[math.cos(heading), -math.sin(heading)], [math.sin(heading), math.cos(heading)]]
+        T[:3, 3] = mid + sign * half * across
+        T[2, 3] = 0.0
+        pair.append(T)
+    return pair[0], pair[1]
+
+
+def waypoints_from_soles(soles: np.ndarray, contacts: np.ndarray, config: StepConfig = StepConfig()) -> list[Pair]:
+    """Where the reference's feet land, as (left, right) sole-pose pairs to step to.
+
+    soles: (T, 2, 4, 4) the reference's sole poses per frame (world); contacts: (T, 2)
+    bool. A foot lands at the first frame of each of its contact runs after frame 0; the
+    stance then is both feet where they last landed, put side by side (`side_by_side`:
+    the same midpoint and heading). Of these stances the waypoints are the fewest that
+    keep the path of their midpoints within `path_tolerance_m` (Douglas-Peucker), ending
+    with the reference's last stance; the footstep planner turns the feet on the way
+    (many close waypoints made it close the feet at each and fall while turning).
+    [] when the reference does not step."""
+    soles = np.asarray(soles, float)
+    contacts = np.asarray(contacts, bool)
+    if soles.ndim != 4 or soles.shape[1:] != (2, 4, 4) or contacts.shape != soles.shape[:2]:
+        raise WalkPlanError(f"soles must be (T, 2, 4, 4) and contacts (T, 2), got {soles.shape} and {contacts.shape}")
+    landed = [flatten_sole(soles[0, 0]), flatten_sole(soles[0, 1])]
+    stances: list[Pair] = [side_by_side(*landed)]
+    for k in range(1, len(soles)):
+        touched = [i for i in range(2) if contacts[k, i] and not contacts[k - 1, i]]
+        for i in touched:
+            landed[i] = flatten_sole(soles[k, i])
+        if touched:
+            stances.append(side_by_side(*landed))
+    stances.append(side_by_side(flatten_sole(soles[-1, 0]), flatten_sole(soles[-1, 1])))
+    if len(stances) < 2 or (max(_pair_change(stances[0], s)[0] for s in stances) < 0.02 and
+                            max(_pair_change(stances[0], s)[1] for s in stances) < math.radians(3.0)):
+        return []
+    mids = np.array([0.5 * (a[:2, 3] + b[:2, 3]) for a, b in stances])  # (S, 2)
+    keep = sorted(_simplify(mids, 0, len(mids) - 1, config.path_tolerance_m) | {len(mids) - 1})
+    return [stances[i] for i in keep if i > 0]
+
+
+def _simplify(points: np.ndarray, a: int, b: int, tolerance_m: float) -> set[int]:
+    """Douglas-Peucker: indices of `points` (N, 2) between a and b that keep the polyline
+    within tolerance_m of the full one (b included, a not)."""
+    if b <= a + 1:
+        return {b}
+    chord = points[b] - points[a]
+    length = float(np.linalg.norm(chord))
+    rel = points[a + 1:b] - points[a]
+    if length < 1e-9:
+        gaps = np.linalg.norm(rel, axis=1)
+    else:
+        gaps = np.abs(chord[0] * rel[:, 1] - chord[1] * rel[:, 0]) / length
+    worst = int(np.argmax(gaps))
+    if gaps[worst] <= tolerance_m:
+        return {b}
+    split = a + 1 + worst
+    return _simplify(points, a, split, tolerance_m) | _simplify(points, split, b, tolerance_m)
+
+
+@dataclass(frozen=True)
+class Footstep:
+    side: str  # "left" or "right"
+    T_world_sole: np.ndarray  # (4, 4)
+
+
+class WalkPlan:
+    """A timed walk: footsteps, supports and the CoM / capture-point / ZMP trajectory of
+    placo's walk pattern generator, queried by time from the plan's start (s)."""
+
+    def __init__(self, trajectory, footsteps: list[Footstep], com_height_m: float):
+        self._trajectory = trajectory
+        self.footsteps = footsteps
+        self.com_height_m = com_height_m
+        self.omega_1_s = math.sqrt(9.81 / com_height_m)
+        self.duration_s = float(trajectory.t_end)
+
+    @property
+    def n_steps(self) -> int:
+        """Footsteps taken (the two starting feet are not steps)."""
+        return max(0, len(self.footsteps) - 2)
+
+    def supports(self, t_s: float) -> tuple[bool, bool]:
+        traj = self._trajectory
+        t_s = min(max(t_s, 0.0), self.duration_s)
+        if traj.support_is_both(t_s):  # support_side raises in double support
+            return True, True
+        side = str(traj.support_side(t_s))
+        return side == "left", side == "right"
+
+    def sole(self, side: str, t_s: float) -> np.ndarray:
+        """(4, 4) the plan's sole pose of `side` at t_s."""
+        t_s = min(max(t_s, 0.0), self.duration_s)
+        get = self._trajectory.get_T_world_left if side == "left" else self._trajectory.get_T_world_right
+        return np.asarray(get(t_s), float)
+
+    def targets(self, t_s: float) -> StepTargets:
+        """What the controller tracks at t_s (clamped to the plan: after its end the robot stands)."""
+        traj, dt = self._trajectory, 0.01
+        t_s = min(max(t_s, 0.0), self.duration_s)
+        a, b = max(t_s - dt, 0.0), min(t_s + dt, self.duration_s)
+        soles = tuple(self.sole(side, t_s) for side in SIDES)
+        velocities = tuple((self.sole(side, b)[:3, 3] - self.sole(side, a)[:3, 3]) / max(b - a, 1e-9) for side in SIDES)
+        return StepTargets(
+            T_world_sole=soles, v_world_sole_m_s=velocities, supports=self.supports(t_s),
+            dcm_xy_m=np.asarray(traj.get_p_world_DCM(t_s, self.omega_1_s), float)[:2],
+            zmp_xy_m=np.asarray(traj.get_p_world_ZMP(t_s, self.omega_1_s), float)[:2],
+            R_world_trunk=np.asarray(traj.get_R_world_trunk(t_s), float))
+
+
+def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, waypoints: Sequence[Pair],
+              config: StepConfig = StepConfig(), q_robot: np.ndarray | None = None) -> WalkPlan:
+    """Footsteps from the feet (T_left, T_right: measured sole poses) through each
+    waypoint pair, within the step limits, and their walk pattern from the measured CoM
+    (3,). q_robot: placo configuration of the robot (only its frames are read; default
+    the URDF's zero pose, which is enough for planning). Raises WalkPlanError without
+    waypoints or when the steps would exceed config.max_waypoint_steps."""
+    import placo
+
+    if not waypoints:
+        raise WalkPlanError("a walk needs at least one waypoint (a pair of sole poses to step to)")
+    com_world_m = np.asarray(com_world_m, float)
+    current = (flatten_sole(T_left), flatten_sole(T_right))
+    spacing = float(np.linalg.norm(current[0][:2, 3] - current[1][:2, 3]))
+    params = _parameters(config, float(com_world_m[2]), spacing)
+    planner = placo.FootstepsPlannerNaive(params)
+    side_enum = {"left": placo.HumanoidRobot_Side.left, "right": placo.HumanoidRobot_Side.right}
+    placo_steps = None
+    footsteps: list[Footstep] = [Footstep("left", current[0]), Footstep("right", current[1])]
+    flying = "left"
+    for goal in waypoints:
+        goal = (flatten_sole(goal[0]), flatten_sole(goal[1]))
+        move, turn = _pair_change(current, goal)
+        if move < 0.01 and turn < math.radians(2.0):
+            continue
+        planner.configure(goal[0], goal[1])
+        planned = planner.plan(side_enum[flying], current[0], current[1])
+        new = list(planned)[2:]  # the first two are the feet where they stand
+        if placo_steps is None:
+            placo_steps = list(planned)
+        else:
+            placo_steps += new
+        for step in new:
+            footsteps.append(Footstep(str(step.side), np.asarray(step.frame, float)))
+        if new:
+            last = footsteps[-1]
+            flying = "right" if last.side == "left" else "left"
+            left = next(f for f in reversed(footsteps) if f.side == "left").T_world_sole
+            right = next(f for f in reversed(footsteps) if f.side == "right").T_world_sole
+            current = (left, right)
+        if len(footsteps) - 2 > config.max_waypoint_steps:
+            raise WalkPlanError(f"the walk needs more than {config.max_waypoint_steps} footsteps; "
+                                "split the reference or raise StepConfig.max_waypoint_steps")
+    if placo_steps is None:
+        raise WalkPlanError("the waypoints are where the feet already are: nothing to step")
+    robot = _planning_robot()
+    if q_robot is not None:
+        robot.state.q = np.asarray(q_robot, float)
+    robot.update_kinematics()
+    supports = placo.FootstepsPlanner.make_supports(placo_steps, 0.0, True, params.has_double_support(), True)
+    trajectory = placo.WalkPatternGenerator(robot, params).plan(supports, com_world_m, 0.0)
+    return WalkPlan(trajectory, footsteps, float(com_world_m[2]))

@@ -1,0 +1,128 @@
+"""robot/stepping.py: waypoints from a reference's footsteps, placo footstep plans and walk
+patterns, and the closed loop walking on the real MuJoCo G1 (no mocks)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from robot.control import ControlReferenceError, StepTargets, WholeBodyController, track, walk_motion
+from robot.retarget import yaw_of
+from robot.sim import SimulatedG1
+from robot.stepping import StepConfig, WalkPlanError, plan_walk, side_by_side, waypoints_from_soles
+
+
+def sole(x, y, yaw_deg=0.0):
+    T = np.eye(4)
+    c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = x, y
+    return T
+
+
+def stepping_reference(stances, frames_per_step=10):
+    """Soles (T, 2, 4, 4) and contacts (T, 2) of a reference that steps through `stances`
+    ((x, y, yaw_deg) of the feet's midpoint), moving one foot at a time: 4 frames in the air."""
+    soles, contacts = [], []
+    feet = None
+    for x, y, yaw in stances:
+        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        target = [sole(x - 0.12 * s, y + 0.12 * c, yaw), sole(x + 0.12 * s, y - 0.12 * c, yaw)]
+        if feet is None:
+            feet = target
+            soles.append(list(feet))
+            contacts.append([True, True])
+            continue
+        for i in range(2):
+            for k in range(frames_per_step):
+                up = 2 <= k < 6
+                if k == 6:
+                    feet[i] = target[i]
+                soles.append(list(feet))
+                contacts.append([not up if j == i else True for j in range(2)])
+    return np.array(soles), np.array(contacts)
+
+
+def test_side_by_side_keeps_the_midpoint_heading_and_spacing():
+    left, right = side_by_side(sole(0.3, 0.12, 10.0), sole(0.0, -0.12, 30.0))
+    assert np.allclose((left[:3, 3] + right[:3, 3]) / 2, [0.15, 0.0, 0.0])
+    assert math.degrees(yaw_of(left[:3, :3])) == pytest.approx(20.0) and np.allclose(left[:3, :3], right[:3, :3])
+    heading = np.array([math.cos(math.radians(20)), math.sin(math.radians(20))])
+    assert abs((left[:2, 3] - right[:2, 3]) @ heading) < 1e-9  # side by side: nothing along the heading
+
+
+def test_a_straight_walk_is_one_waypoint_where_it_ends():
+    soles, contacts = stepping_reference([(0.0, 0.0, 0.0), (0.3, 0.0, 0.0), (0.6, 0.0, 0.0), (0.9, 0.0, 0.0)])
+    waypoints = waypoints_from_soles(soles, contacts)
+    assert len(waypoints) == 1
+    left, right = waypoints[0]
+    assert np.allclose(left[:2, 3], [0.9, 0.12]) and np.allclose(right[:2, 3], [0.9, -0.12])
+
+
+def test_a_corner_is_kept_and_standing_has_no_waypoints():
+    corner = [(0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 0.5, 90.0), (1.0, 1.0, 90.0)]
+    waypoints = waypoints_from_soles(*stepping_reference(corner))
+    mids = [0.5 * (a[:2, 3] + b[:2, 3]) for a, b in waypoints]
+    assert len(waypoints) == 2 and np.allclose(mids[0], [1.0, 0.0]) and np.allclose(mids[1], [1.0, 1.0])
+    assert math.degrees(yaw_of(waypoints[1][0][:3, :3])) == pytest.approx(90.0)
+    still = np.repeat(np.array([[sole(0, 0.12), sole(0, -0.12)]]), 50, axis=0)
+    assert waypoints_from_soles(still, np.ones((50, 2), bool)) == []
+    with pytest.raises(WalkPlanError, match=r"soles must be \(T, 2, 4, 4\)"):
+        waypoints_from_soles(still[:, :1], np.ones((50, 1), bool))
+
+
+def test_a_plan_alternates_feet_within_the_step_limits_and_ends_at_the_goal():
+    config = StepConfig()
+    start = (sole(0.0, 0.12), sole(0.0, -0.12))
+    goal = (sole(0.6 - 0.12 * math.sin(0.5), 0.12 * math.cos(0.5), math.degrees(0.5)),
+            sole(0.6 + 0.12 * math.sin(0.5), -0.12 * math.cos(0.5), math.degrees(0.5)))
+    plan = plan_walk(*start, np.array([0.0, 0.0, 0.68]), [goal], config)
+    sides = [f.side for f in plan.footsteps]
+    assert sides[:2] == ["left", "right"] and plan.n_steps >= 6
+    assert all(a != b for a, b in zip(sides[2:], sides[3:]))  # the feet take turns
+    last = {}
+    for step in plan.footsteps:
+        other = last.get("right" if step.side == "left" else "left")
+        if other is not None:  # each step, seen from the support foot, is within the limits
+            rel = np.linalg.inv(other) @ step.T_world_sole
+            assert -config.max_step_backward_m - 1e-6 <= rel[0, 3] <= config.max_step_forward_m + 1e-6
+            assert abs(yaw_of(rel[:3, :3])) <= config.max_turn_rad + 1e-6
+        last[step.side] = step.T_world_sole
+    assert np.allclose(last["left"][:2, 3], goal[0][:2, 3], atol=0.01)
+    assert np.allclose(last["right"][:2, 3], goal[1][:2, 3], atol=0.01)
+    assert plan.supports(0.0) == (True, True) and plan.supports(plan.duration_s) == (True, True)
+    swings = {plan.supports(t) for t in np.linspace(0, plan.duration_s, 400)}
+    assert {(True, False), (False, True)} <= swings  # single supports on each foot
+    targets = [plan.targets(t) for t in np.linspace(0, plan.duration_s, 50)]
+    assert all(np.all(np.isfinite(t.dcm_xy_m)) and np.all(np.isfinite(t.zmp_xy_m)) for t in targets)
+    assert max(t.T_world_sole[0][2, 3] for t in targets) <= config.foot_height_m + 1e-6
+    with pytest.raises(WalkPlanError, match="nothing to step"):
+        plan_walk(*start, np.array([0.0, 0.0, 0.68]), [start], config)
+    with pytest.raises(WalkPlanError, match="at least one waypoint"):
+        plan_walk(*start, np.array([0.0, 0.0, 0.68]), [], config)
+
+
+def test_non_finite_step_targets_are_refused():
+    ctrl = WholeBodyController()
+    good = StepTargets((np.eye(4), np.eye(4)), (np.zeros(3), np.zeros(3)), (True, True), np.zeros(2), np.zeros(2),
+                       np.eye(3))
+    ctrl.set_reference(ctrl.stand_joint_pos_rad, steps=good)
+    bad = StepTargets(good.T_world_sole, good.v_world_sole_m_s, (True, False), np.array([0.0, np.nan]),
+                      good.zmp_xy_m, good.R_world_trunk)
+    with pytest.raises(ControlReferenceError, match="steps.dcm_xy_m"):
+        ctrl.set_reference(ctrl.stand_joint_pos_rad, steps=bad)
+    with pytest.raises(ControlReferenceError, match="steps.supports"):
+        ctrl.set_reference(ctrl.stand_joint_pos_rad, steps=StepTargets(
+            good.T_world_sole, good.v_world_sole_m_s, (False, False), good.dcm_xy_m, good.zmp_xy_m, good.R_world_trunk))
+
+
+@pytest.mark.slow
+def test_walks_2_m_forward_and_turns_90_degrees_in_the_simulator():
+    sim = SimulatedG1(realtime=False)
+    result = track(sim, walk_motion(sim, 2.0, 90.0), WholeBodyController())
+    state = sim.observe()
+    assert result.falls == 0 and result.pd_fallbacks == 0
+    assert result.footsteps >= 20
+    assert result.end_error_m < 0.05 and result.end_yaw_error_deg < 5.0, result.row()
+    assert result.foot_slip_m < 0.02  # supporting soles stay where they landed
+    assert state.base_pos_m[0] > 1.9

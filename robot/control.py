@@ -167,6 +167,7 @@ class StepTargets:
     dcm_xy_m: np.ndarray  # (2,)
     zmp_xy_m: np.ndarray  # (2,)
     R_world_trunk: np.ndarray  # (3, 3)
+    dcm_gain_1_s: float | None = None  # the capture-point law's gain (None: ControllerConfig.step_dcm_gain_1_s)
 
 
 def trunk_tilt_deg(base_quat_wxyz: np.ndarray) -> float:
@@ -552,7 +553,8 @@ class WholeBodyController:
         if steps is None:
             dcm_ref, zmp_ref, gain = com_ref[:2], com_ref[:2], c.dcm_gain_1_s
         else:
-            dcm_ref, zmp_ref, gain = steps.dcm_xy_m, steps.zmp_xy_m, c.step_dcm_gain_1_s
+            dcm_ref, zmp_ref = steps.dcm_xy_m, steps.zmp_xy_m
+            gain = c.step_dcm_gain_1_s if steps.dcm_gain_1_s is None else steps.dcm_gain_1_s
         zmp = _clamp_to_polygon(zmp_ref + (1.0 + gain / omega) * (dcm - dcm_ref), polygon)
         t.com_xy.target_world = com
         t.com_xy.dtarget_world = dcom
@@ -588,8 +590,9 @@ class WholeBodyController:
         return tau if np.all(np.isfinite(tau)) else None
 
     def _relaxed_solve(self, state: RobotState) -> np.ndarray | None:
-        """Soft everything, lighter CoM and torso, no torque limits (the result is clipped),
-        contacts only on feet that touch; the tasks are restored afterwards."""
+        """Soft everything, lighter CoM and torso, no torque or joint limits (the torques are
+        clipped, the joints stop at MuJoCo's ranges), contacts only on feet that touch; the
+        tasks and limits are restored afterwards."""
         c, t = self.config, self.tasks
         k = c.relaxed_weight_scale
         was_active = {side: t.contacts[side].active for side in SIDES}
@@ -601,10 +604,12 @@ class WholeBodyController:
         t.torso.configure("torso", "soft", k * c.torso_weight)
         t.posture.configure("posture", "soft", c.posture_weight)
         self.solver.enable_torque_limits(False)
+        self.solver.enable_joint_limits(False)  # a joint measured past its limit makes the braking constraint infeasible
         try:
             return self._solve()
         finally:
             self.solver.enable_torque_limits(True)
+            self.solver.enable_joint_limits(True)
             for side in SIDES:
                 t.contacts[side].active = was_active[side]
                 t.feet[side].configure(f"{side}_foot", c.foot_priority, c.foot_position_weight,
@@ -678,6 +683,7 @@ class TrackResult:
     solve_time_median_ms: float
     real_time_factor: float
     footsteps: int = 0
+    swings: int = 0  # free swings (kicks, lifts) done in single support
     path_error_m: float = float("nan")
     end_error_m: float = float("nan")
     end_yaw_error_deg: float = float("nan")
@@ -689,8 +695,8 @@ class TrackResult:
                "min pelvis z (m)": float(np.min(self.pelvis_height_m)),
                "foot slip (cm)": 100 * self.foot_slip_m, "falls": self.falls, "QP failures": self.qp_failures,
                "solve median (ms)": self.solve_time_median_ms, "real-time factor": self.real_time_factor}
-        if self.footsteps:
-            row.update({"footsteps": self.footsteps, "path err (cm)": 100 * self.path_error_m,
+        if self.footsteps or self.swings:
+            row.update({"footsteps": self.footsteps, "swings": self.swings, "path err (cm)": 100 * self.path_error_m,
                         "end err (cm)": 100 * self.end_error_m, "end yaw err (deg)": self.end_yaw_error_deg})
         return row
 
@@ -810,10 +816,9 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
     blended in from the standing pose over `ramp_in_s`. A fall is counted and recovered by
     resetting the simulation (the reference, and the walk, start again from there).
     on_tick(sim, t_s) runs before each tick (pushes, say)."""
-    from robot.stepping import StepConfig, WalkPlanError, plan_walk, waypoints_from_soles
+    from robot.stepping import StepConfig, StepSequence
 
     controller = controller or WholeBodyController()
-    step_config = step_config or StepConfig()
     dt = controller.config.control_dt_s
     sim.reset()
     state = sim.observe()
@@ -821,22 +826,9 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
     R0 = controller.robot.get_T_world_frame("pelvis")[:3, :3].copy()
     ref = _Reference(motion, R0, np.asarray(state.base_pos_m, float))
     stepping = ref.steps() if stepping is None else stepping
-    waypoints = waypoints_from_soles(ref.soles, ref.contacts, step_config) if stepping else []
-
-    def new_plan():
-        if not waypoints:
-            return None
-        soles = [controller.robot.get_T_world_frame(f) for f in SOLE_FRAMES]
-        try:
-            return plan_walk(soles[0], soles[1], controller.robot.com_world(), waypoints, step_config,
-                             q_robot=controller.robot.state.q)
-        except WalkPlanError as error:
-            log.warning("track: %s; the feet stay planted", error)
-            return None
-
-    plan = new_plan()
-    duration_s = ref.duration_s if plan is None else max(ref.duration_s, plan.duration_s + settle_s)
-    n_ticks = int(round(duration_s / dt)) + 1
+    footwork = StepSequence(ref.soles, ref.contacts, ref.fps, step_config or StepConfig()) if stepping else None
+    if footwork is not None and not footwork.active:
+        footwork = None
     # while stepping, the feet tasks move the legs and the walk pattern turns the trunk: legs and waist hold the stand pose
     legs = np.array(["hip" in n or "knee" in n or "ankle" in n or "waist" in n for n in g1.JOINT_NAMES])
     stats0 = (controller.stats.qp_failures, controller.stats.relaxed_solves, controller.stats.pd_fallbacks,
@@ -845,15 +837,25 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
     R_torso_start = controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
     times, joint_err, key_err, pelvis_z, pelvis_xy, events = [], [], [], [], [], []
     slip = 0.0
-    ticks = range(n_ticks)
+    max_s = math.inf if footwork is None else 10 * ref.duration_s + 60.0  # a walk at the robot's pace
+    bar = None
     if progress:
         from tqdm import tqdm
 
-        ticks = tqdm(ticks, desc="track", unit="tick")
+        bar = tqdm(desc="track", unit="tick")
     wall0 = time.perf_counter()
     t_start_s = 0.0  # reference time of the last (re)start
-    for k in ticks:
+    done_at_s = None  # when the footwork finished
+    k = -1
+    while True:
+        k += 1
         t_s = k * dt
+        if t_s > max_s + 1e-9 or (footwork is None and k >= int(round(ref.duration_s / dt)) + 1):
+            break
+        if done_at_s is not None and t_s >= max(done_at_s + settle_s, t_start_s + ref.duration_s):
+            break
+        if bar is not None:
+            bar.update()
         if on_tick is not None:
             on_tick(sim, t_s)
         state = sim.observe()
@@ -862,7 +864,9 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
         t_ref = t_s - t_start_s
         q_ref = ref.lerp(ref.joint_pos, t_ref)
         k_ref, _ = ref.at(t_ref)
-        steps = plan.targets(t_ref) if plan is not None else None
+        steps = footwork.targets(t_ref, controller) if footwork is not None else None
+        if footwork is not None and done_at_s is None and footwork.done:
+            done_at_s = t_s
         contacts = tuple(ref.contacts[k_ref]) if follow_contacts else (True, True)
         if not any(contacts):
             contacts = (True, True)
@@ -901,15 +905,20 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
             state = sim.observe()
             controller.reset(state)
             t_start_s = t_s
+            done_at_s = None
             R_torso_start = controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
-            plan = new_plan()
+            if footwork is not None:
+                footwork.restart()
             continue
         sim.act(tau)
         sim.step(controller.config.physics_steps_per_tick)
+    if bar is not None:
+        bar.close()
+    n_ticks = len(times)
     wall = time.perf_counter() - wall0
     solve_times = controller.stats.solve_times_s[stats0[3]:]
     walk = {}
-    if waypoints:
+    if footwork is not None:
         path = ref.pelvis[:, :2]
         xy = np.array(pelvis_xy)
         gaps = np.linalg.norm(xy[:, None] - path[None], axis=-1).min(axis=1)  # (N,) nearest point of the path
@@ -919,7 +928,7 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
         yaw_ref_end = yaw_of(R_ref_end) + (yaw_of(R0) - yaw_of(np.asarray(rot.quat_wxyz_to_matrix(
             np.asarray(motion.root_quat_wxyz[0], float)))))
         yaw_err = (yaw_of(R_end) - yaw_ref_end + math.pi) % (2 * math.pi) - math.pi
-        walk = dict(footsteps=plan.n_steps if plan is not None else 0, path_error_m=float(gaps.max()),
+        walk = dict(footsteps=footwork.footsteps, swings=footwork.swings_done, path_error_m=float(gaps.max()),
                     end_error_m=float(np.linalg.norm(xy[-1] - path[-1])), end_yaw_error_deg=math.degrees(abs(yaw_err)))
     return TrackResult(
         time_s=np.array(times), joint_error_rad=np.array(joint_err), keypoint_error_m=np.array(key_err),

@@ -67,6 +67,11 @@ class StepConfig:
     preview_timesteps: int = 48
     path_tolerance_m: float = 0.10  # waypoints keep the walk this close to the reference's stances' path
     max_waypoint_steps: int = 200  # a plan with more footsteps than this is refused
+    free_swings: bool = False  # carry out the reference's kicks and lifts in single support (SwingPlan); off:
+    # a 20 cm lift over 2 s holds, but the retargeted synthetic kicks (20 cm, 1.1 s) and a 15 cm lift in 1 s roll
+    # or spin the standing foot and fall; the kick's approach and landing are still walked
+    swing_shift_s: float = 1.5  # a free swing's balance shift onto the standing foot (and back); the last third holds
+    swing_slowdown: float = 1.0  # a free swing plays the reference's path this much slower
 
     def __post_init__(self):
         positive = ("single_support_s", "double_support_ratio", "start_end_double_support_ratio", "foot_height_m",
@@ -308,3 +313,225 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
     supports = placo.FootstepsPlanner.make_supports(placo_steps, 0.0, True, params.has_double_support(), True)
     trajectory = placo.WalkPatternGenerator(robot, params).plan(supports, com_world_m, 0.0)
     return WalkPlan(trajectory, footsteps, float(com_world_m[2]))
+
+
+# ----------------------------------------------------------------------------- free swings (kicks)
+
+FREE_SWING_MIN_HEIGHT_M = 0.10  # a swing whose sole rises this high is a kick or a lift, not a step
+SWING_DCM_GAIN_1_S = 20.0  # a free swing holds the balance over the standing foot as firmly as standing does
+SWING_BLEND_SHARE = 0.4  # a free swing blends from where the robot's foot is into the reference's path
+
+
+@dataclass(frozen=True)
+class Swing:
+    """One foot off the ground in the reference while the other stands: frames [lift, land)."""
+
+    side: str
+    lift: int  # first frame in the air
+    land: int  # first frame down again
+
+
+def free_swings(soles: np.ndarray, contacts: np.ndarray, min_height_m: float = FREE_SWING_MIN_HEIGHT_M) -> list[Swing]:
+    """The reference's kicks and lifts: contact-off runs of one foot, the other foot down
+    throughout, whose sole rises at least min_height_m (steps stay lower)."""
+    swings = []
+    for i, side in enumerate(SIDES):
+        off = ~np.asarray(contacts[:, i], bool)
+        k = 0
+        while k < len(off):
+            if not off[k]:
+                k += 1
+                continue
+            start = k
+            while k < len(off) and off[k]:
+                k += 1
+            other_down = bool(np.all(contacts[start:k, 1 - i]))
+            if start > 0 and k < len(off) and other_down and soles[start:k, i, 2, 3].max() >= min_height_m:
+                swings.append(Swing(side, start, k))
+    return sorted(swings, key=lambda s: s.lift)
+
+
+class SwingPlan:
+    """A free swing (a kick) in single support, at the reference's pace, after a shift of
+    the balance onto the standing foot and before a shift back:
+
+        [0, shift_s)            both feet down; capture point and ZMP slide onto the standing sole
+                                (over the first two thirds; the CoM catches up in the last)
+        [shift_s, + swing_s)    the swinging sole follows the reference's, seen from the reference's
+                                standing sole and put on the robot's standing sole
+        then                    the plan has it down (the controller reaches for the floor and
+                                switches the contact on at touchdown); over back_s the balance
+                                slides back to the middle of the feet
+
+    T_stand / T_swing_land: the robot's standing sole and where the swinging one should land;
+    ref_soles (n, 4, 4): the reference's swinging sole from lift to land, in the frame of the
+    reference's standing sole."""
+
+    def __init__(self, side: str, T_stand: np.ndarray, T_swing_start: np.ndarray, ref_soles_in_stand: np.ndarray,
+                 fps: float, shift_s: float = 1.5, back_s: float = 1.5, slowdown: float = 1.0):
+        self.side = side
+        self.i = SIDES.index(side)
+        self.T_stand = flatten_sole(T_stand)
+        self.T_swing_start = flatten_sole(T_swing_start)
+        self.path = np.array([self.T_stand @ T for T in ref_soles_in_stand])  # (n, 4, 4) world
+        # the robot's swinging foot starts where it is: the path starts there and blends into the
+        # reference's over the first BLEND_SHARE of the swing
+        n = len(self.path)
+        offset = self.T_swing_start[:3, 3] - self.path[0][:3, 3]
+        offset[2] = 0.0
+        blend = np.array([_smoothstep(k / max(1.0, SWING_BLEND_SHARE * (n - 1))) for k in range(n)])
+        self.path[:, :3, 3] += (1.0 - blend)[:, None] * offset[None]
+        self.path[:, 2, 3] = np.maximum(self.path[:, 2, 3], 0.0)
+        self.T_land = flatten_sole(self.path[-1])
+        self.fps = fps / slowdown  # the path's frames played this much slower than the reference
+        self.shift_s, self.back_s = shift_s, back_s
+        self.swing_s = (len(self.path) - 1) / self.fps
+        self.duration_s = shift_s + self.swing_s + back_s
+
+    def _swing_sole(self, u_s: float) -> np.ndarray:
+        x = min(max(u_s * self.fps, 0.0), len(self.path) - 1.0)
+        k = min(int(x), len(self.path) - 2)
+        a = x - k
+        T = self.path[k].copy()
+        T[:3, 3] = (1 - a) * self.path[k][:3, 3] + a * self.path[k + 1][:3, 3]
+        return T
+
+    def targets(self, t_s: float) -> StepTargets:
+        t_s = min(max(t_s, 0.0), self.duration_s)
+        stand_xy = self.T_stand[:2, 3]
+        start_mid = 0.5 * (stand_xy + self.T_swing_start[:2, 3])
+        end_mid = 0.5 * (stand_xy + self.T_land[:2, 3])
+        u = t_s - self.shift_s
+        if u < 0:  # shifting onto the standing foot over the first 2/3, then holding there
+            a = _smoothstep(1.5 * t_s / self.shift_s)
+            balance = (1 - a) * start_mid + a * stand_xy
+            swing, v, down = self.T_swing_start, np.zeros(3), True
+        elif u < self.swing_s:
+            balance = stand_xy
+            swing = self._swing_sole(u)
+            v = (self._swing_sole(u + 0.01)[:3, 3] - self._swing_sole(u - 0.01)[:3, 3]) / 0.02
+            down = False
+        else:  # landed (or reaching for the floor), sliding back
+            a = _smoothstep((u - self.swing_s) / self.back_s)
+            balance = (1 - a) * stand_xy + a * end_mid
+            swing, v, down = self.T_land, np.zeros(3), True
+        soles = [None, None]
+        soles[self.i], soles[1 - self.i] = swing, self.T_stand
+        velocities = [np.zeros(3), np.zeros(3)]
+        velocities[self.i] = v
+        supports = [True, True]
+        supports[self.i] = down
+        return StepTargets(T_world_sole=(soles[0], soles[1]), v_world_sole_m_s=(velocities[0], velocities[1]),
+                           supports=(supports[0], supports[1]), dcm_xy_m=np.array(balance, float),
+                           zmp_xy_m=np.array(balance, float), R_world_trunk=_rot_z(yaw_of(self.T_stand[:3, :3])),
+                           dcm_gain_1_s=SWING_DCM_GAIN_1_S)
+
+
+def _smoothstep(x: float) -> float:
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3 - 2 * x)
+
+
+def _rot_z(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# ----------------------------------------------------------------------------- a reference's footwork
+
+
+class StepSequence:
+    """Carries out a reference's footwork as phases planned one at a time, each from where
+    the robot's feet and CoM are when the previous ends: walks (WalkPlan, to where the
+    reference's feet land) and free swings (SwingPlan, the reference's kicks and lifts).
+
+    Without free swings (or with StepConfig.free_swings off, the default): one walk through
+    `waypoints_from_soles` (none when the reference does not step). With them: per swing, a walk to the reference's stance at lift-off,
+    then the swing; at the end a walk to the reference's last stance. A walk with nothing
+    to step is skipped. soles (T, 2, 4, 4), contacts (T, 2): the reference's, in the
+    simulator's world; fps its frame rate."""
+
+    def __init__(self, soles: np.ndarray, contacts: np.ndarray, fps: float, config: StepConfig = StepConfig()):
+        self.config = config
+        self.fps = float(fps)
+        self._soles = np.asarray(soles, float)
+        self.swings = free_swings(self._soles, contacts) if config.free_swings else []
+        self.phases: list[tuple[str, object]] = []
+        if not self.swings:
+            waypoints = waypoints_from_soles(self._soles, contacts, config)
+            if waypoints:
+                self.phases.append(("walk", waypoints))
+        else:
+            for swing in self.swings:
+                self.phases.append(("walk", [self._stance_before(swing)]))
+                self.phases.append(("swing", swing))
+            self.phases.append(("walk", [(flatten_sole(self._soles[-1, 0]), flatten_sole(self._soles[-1, 1]))]))
+        self.restart()
+
+    def _stance_before(self, swing: Swing) -> Pair:
+        """The stance to walk to before a swing: the standing foot where the reference's stands
+        at lift-off, the swinging foot beside it (the footstep planner does not reach staggered
+        stances; the swing starts from beside and blends into the reference's path)."""
+        i = SIDES.index(swing.side)
+        before = swing.lift - 1
+        T_stand = flatten_sole(self._soles[before, 1 - i])
+        rel = np.linalg.inv(T_stand) @ flatten_sole(self._soles[before, i])
+        across = max(abs(float(rel[1, 3])), 0.2) * (1.0 if swing.side == "left" else -1.0)
+        T_beside = T_stand.copy()
+        T_beside[:3, 3] = T_stand[:3, 3] + T_stand[:3, :3] @ np.array([0.0, across, 0.0])
+        return (T_beside, T_stand) if swing.side == "left" else (T_stand, T_beside)
+
+    def restart(self) -> None:
+        """From the first phase again (after a fall and a reset)."""
+        self._next = 0
+        self._plan = None
+        self._t0 = 0.0
+        self._finished = False
+        self.footsteps = 0
+        self.swings_done = 0
+
+    @property
+    def active(self) -> bool:
+        """Whether the reference has footwork at all."""
+        return bool(self.phases)
+
+    @property
+    def done(self) -> bool:
+        return self._next >= len(self.phases) and (self._plan is None or self._finished)
+
+    def targets(self, t_s: float, controller) -> StepTargets | None:
+        """StepTargets at t_s (s since the start) for `controller` (a WholeBodyController,
+        read for its measured soles and CoM when a phase is planned); after the last phase,
+        the last plan's final targets (the robot stands where it ended); None before any
+        phase could be planned."""
+        while self._plan is None or (t_s - self._t0 >= self._plan.duration_s and self._next < len(self.phases)):
+            if self._next >= len(self.phases):
+                return None
+            plan = self._plan_phase(self.phases[self._next], controller)
+            self._next += 1
+            if plan is not None:
+                self._plan, self._t0 = plan, t_s
+        self._finished = t_s - self._t0 >= self._plan.duration_s
+        return self._plan.targets(t_s - self._t0)
+
+    def _plan_phase(self, phase, controller):
+        from robot.control import SOLE_FRAMES
+
+        kind, what = phase
+        measured = [flatten_sole(controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES]
+        if kind == "walk":
+            try:
+                plan = plan_walk(measured[0], measured[1], controller.robot.com_world(), what, self.config,
+                                 q_robot=controller.robot.state.q)
+            except WalkPlanError:
+                return None  # nothing to step (or not reachable): the next phase starts from here
+            self.footsteps += plan.n_steps
+            return plan
+        swing: Swing = what
+        i = SIDES.index(swing.side)
+        before = swing.lift - 1
+        T_ref_stand = flatten_sole(self._soles[before, 1 - i])
+        path = np.array([np.linalg.inv(T_ref_stand) @ self._soles[k, i] for k in range(before, swing.land + 1)])
+        self.swings_done += 1
+        return SwingPlan(swing.side, measured[1 - i], measured[i], path, self.fps, self.config.swing_shift_s,
+                         self.config.swing_shift_s, self.config.swing_slowdown)

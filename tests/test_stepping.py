@@ -9,7 +9,8 @@ import pytest
 from robot.control import ControlReferenceError, StepTargets, WholeBodyController, track, walk_motion
 from robot.retarget import yaw_of
 from robot.sim import SimulatedG1
-from robot.stepping import StepConfig, WalkPlanError, plan_walk, side_by_side, waypoints_from_soles
+from robot.stepping import (StepConfig, StepSequence, Swing, SwingPlan, WalkPlanError, flatten_sole, free_swings,
+                            plan_walk, side_by_side, waypoints_from_soles)
 
 
 def sole(x, y, yaw_deg=0.0):
@@ -126,3 +127,39 @@ def test_walks_2_m_forward_and_turns_90_degrees_in_the_simulator():
     assert result.end_error_m < 0.05 and result.end_yaw_error_deg < 5.0, result.row()
     assert result.foot_slip_m < 0.02  # supporting soles stay where they landed
     assert state.base_pos_m[0] > 1.9
+
+
+def test_free_swings_are_the_high_single_support_swings():
+    soles, contacts = stepping_reference([(0.0, 0.0, 0.0), (0.3, 0.0, 0.0)])
+    assert free_swings(soles, contacts) == []  # steps stay on the floor
+    lifted = soles.copy()
+    lifted[3:7, 0, 2, 3] = 0.15  # the left foot rises 15 cm while in the air (frames 3-6)
+    assert free_swings(lifted, contacts) == [Swing("left", 3, 7)]
+    assert StepSequence(lifted, contacts, 30.0).swings == []  # off by default
+    assert StepSequence(lifted, contacts, 30.0, StepConfig(free_swings=True)).swings == [Swing("left", 3, 7)]
+
+
+@pytest.mark.slow
+def test_a_slow_free_swing_lifts_a_foot_20_cm_in_single_support():
+    sim = SimulatedG1(realtime=False)
+    ctrl = WholeBodyController()
+    sim.reset()
+    ctrl.reset(sim.observe())
+    feet = [ctrl.robot.get_T_world_frame(f) for f in ("left_foot", "right_foot")]
+    n = 61  # 2 s at 30 fps
+    path = []
+    for k in range(n):
+        T = np.linalg.inv(flatten_sole(feet[1])) @ flatten_sole(feet[0])
+        T[2, 3] = 0.2 * math.sin(math.pi * k / (n - 1))
+        path.append(T)
+    plan = SwingPlan("left", feet[1], feet[0], np.array(path), 30.0)
+    highest, t0 = 0.0, sim.time_s
+    while sim.time_s - t0 < plan.duration_s + 0.5:
+        ctrl.set_reference(ctrl.stand_joint_pos_rad, steps=plan.targets(sim.time_s - t0))
+        sim.act(ctrl.step(sim.observe()))
+        sim.step(ctrl.config.physics_steps_per_tick)
+        highest = max(highest, float(ctrl.robot.get_T_world_frame("left_foot")[2, 3]))
+        assert ctrl.fall is None
+    state = sim.observe()
+    assert highest > 0.18 and state.foot_contact == (True, True)
+    assert ctrl.stats.pd_fallbacks == 0

@@ -34,7 +34,7 @@ from functools import lru_cache
 import numpy as np
 
 from engine.errors import EgoPriMoError
-from robot.control import StepTargets, g1_urdf_with_soles
+from robot.control import SOLE_FRAMES, StepTargets, g1_urdf_with_soles
 from robot.retarget import SIDES, yaw_of
 
 Pair = tuple[np.ndarray, np.ndarray]  # (left, right) (4, 4) sole poses, world
@@ -515,8 +515,6 @@ class StepSequence:
         return self._plan.targets(t_s - self._t0)
 
     def _plan_phase(self, phase, controller):
-        from robot.control import SOLE_FRAMES
-
         kind, what = phase
         measured = [flatten_sole(controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES]
         if kind == "walk":

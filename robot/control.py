@@ -232,18 +232,34 @@ def load_g1_placo_with_soles():
     return robot
 
 
+def flatten_sole(T: np.ndarray) -> np.ndarray:
+    """(4, 4) a sole pose put flat on the floor: its heading and xy kept, z = 0."""
+    T = np.asarray(T, float)
+    out = np.eye(4)
+    out[:3, :3] = rot.rotation_about_z(yaw_of(T[:3, :3]))
+    out[:2, 3] = T[:2, 3]
+    return out
+
+
+def _checked_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """`value` as a float array of `shape`, or ControlReferenceError naming the field (and,
+    for a (29,) joint vector, the joints) when the shape is wrong or a value is not finite."""
+    array = np.asarray(value, dtype=float)
+    if array.shape != shape:
+        raise ControlReferenceError(name, f"must have shape {shape}, got {array.shape}")
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        where = (", ".join(f"{g1.JOINT_NAMES[i]} (index {i}) = {array[i]}" for i in bad[:5])
+                 if shape == (len(g1.JOINT_NAMES),) else f"flat indices {bad.tolist()}")
+        raise ControlReferenceError(name, f"non-finite values at {where}")
+    return array
+
+
 def _check_step_targets(steps: StepTargets) -> None:
     """Raise ControlReferenceError naming the first StepTargets field of a wrong shape or non-finite."""
-    values = {"steps.T_world_sole": (np.asarray(steps.T_world_sole, float), (2, 4, 4)),
-              "steps.v_world_sole_m_s": (np.asarray(steps.v_world_sole_m_s, float), (2, 3)),
-              "steps.dcm_xy_m": (np.asarray(steps.dcm_xy_m, float), (2,)),
-              "steps.zmp_xy_m": (np.asarray(steps.zmp_xy_m, float), (2,)),
-              "steps.R_world_trunk": (np.asarray(steps.R_world_trunk, float), (3, 3))}
-    for name, (array, shape) in values.items():
-        if array.shape != shape:
-            raise ControlReferenceError(name, f"must have shape {shape}, got {array.shape}")
-        if not np.all(np.isfinite(array)):
-            raise ControlReferenceError(name, f"non-finite values at flat indices {np.flatnonzero(~np.isfinite(array)).tolist()}")
+    for name, shape in (("T_world_sole", (2, 4, 4)), ("v_world_sole_m_s", (2, 3)), ("dcm_xy_m", (2,)),
+                        ("zmp_xy_m", (2,)), ("R_world_trunk", (3, 3))):
+        _checked_array(f"steps.{name}", getattr(steps, name), shape)
     if len(steps.supports) != 2 or not any(steps.supports):
         raise ControlReferenceError("steps.supports", f"must be (left, right) with at least one foot down, got {steps.supports}")
 
@@ -384,8 +400,7 @@ class WholeBodyController:
         estop and fall."""
         self._load_state(state)
         for side, frame in zip(SIDES, SOLE_FRAMES):
-            T = self._placo.flatten_on_floor(self.robot.get_T_world_frame(frame))
-            T[2, 3] = 0.0
+            T = flatten_sole(self.robot.get_T_world_frame(frame))
             self.T_world_sole_start[side] = T
             self._planted[side] = T.copy()
             self.tasks.feet[side].T_world_frame = T
@@ -422,20 +437,8 @@ class WholeBodyController:
         n = len(g1.JOINT_NAMES)
         fields = {"q_ref_joints": (q_ref_joints, (n,)), "qd_ref_joints": (qd_ref_joints, (n,)),
                   "com_offset_m": (com_offset_m, (3,)), "R_world_torso": (R_world_torso, (3, 3))}
-        checked = {}
-        for name, (value, shape) in fields.items():
-            if value is None:
-                checked[name] = None
-                continue
-            array = np.asarray(value, dtype=float)
-            if array.shape != shape:
-                raise ControlReferenceError(name, f"must have shape {shape}, got {array.shape}")
-            bad = np.flatnonzero(~np.isfinite(array))
-            if bad.size:
-                where = (", ".join(f"{g1.JOINT_NAMES[i]} (index {i}) = {array[i]}" for i in bad[:5])
-                         if shape == (n,) else f"flat indices {bad.tolist()}")
-                raise ControlReferenceError(name, f"non-finite values at {where}")
-            checked[name] = array
+        checked = {name: None if value is None else _checked_array(name, value, shape)
+                   for name, (value, shape) in fields.items()}
         if steps is not None:
             _check_step_targets(steps)
             contacts = steps.supports
@@ -520,9 +523,7 @@ class WholeBodyController:
             # a contact switches on at measured touchdown, never on the clock
             contact.active = self._contacts_ref[i] and (contact.active or bool(feet_down[i]))
             if contact.active and not was_active:  # touchdown: the foot is held where it landed
-                T = self._placo.flatten_on_floor(self.robot.get_T_world_frame(frame))
-                T[2, 3] = 0.0
-                self._planted[side] = T
+                self._planted[side] = flatten_sole(self.robot.get_T_world_frame(frame))
             if contact.active or steps is None:
                 task.T_world_frame = self._planted[side]
                 task.position().dtarget_world = np.zeros(3)
@@ -830,7 +831,7 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
     if footwork is not None and not footwork.active:
         footwork = None
     # while stepping, the feet tasks move the legs and the walk pattern turns the trunk: legs and waist hold the stand pose
-    legs = np.array(["hip" in n or "knee" in n or "ankle" in n or "waist" in n for n in g1.JOINT_NAMES])
+    lower_body = np.array(["hip" in n or "knee" in n or "ankle" in n or "waist" in n for n in g1.JOINT_NAMES])
     stats0 = (controller.stats.qp_failures, controller.stats.relaxed_solves, controller.stats.pd_fallbacks,
               len(controller.stats.solve_times_s))
     q_stand = np.asarray(state.joint_pos_rad, float)
@@ -876,7 +877,7 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
         q_target = (1 - alpha) * q_stand + alpha * q_ref
         qd_target = alpha * ref.lerp(ref.joint_vel, t_ref)
         if steps is not None:
-            share = np.where(legs, 0.0, arm_share_while_stepping)
+            share = np.where(lower_body, 0.0, arm_share_while_stepping)
             q_target = controller.stand_joint_pos_rad + share * (q_target - controller.stand_joint_pos_rad)
             qd_target = share * qd_target
             com_offset[2] = 0.0

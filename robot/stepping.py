@@ -33,8 +33,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from engine import rotations as rot
 from engine.errors import EgoPriMoError
-from robot.control import SOLE_FRAMES, StepTargets, g1_urdf_with_soles
+from robot.control import SOLE_FRAMES, StepTargets, flatten_sole, g1_urdf_with_soles
 from robot.retarget import SIDES, yaw_of
 
 Pair = tuple[np.ndarray, np.ndarray]  # (left, right) (4, 4) sole poses, world
@@ -121,16 +122,6 @@ def _parameters(config: StepConfig, com_height_m: float, feet_spacing_m: float):
     return p
 
 
-def flatten_sole(T: np.ndarray) -> np.ndarray:
-    """(4, 4) a sole pose put flat on the floor: its heading kept, z = 0."""
-    T = np.asarray(T, float)
-    yaw = yaw_of(T[:3, :3])
-    out = np.eye(4)
-    out[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
-    out[:2, 3] = T[:2, 3]
-    return out
-
-
 def _pair_change(a: Pair, b: Pair) -> tuple[float, float]:
     """(largest sole displacement m, largest heading change rad) between two pairs."""
     move = max(float(np.linalg.norm(a[i][:2, 3] - b[i][:2, 3])) for i in range(2))
@@ -153,7 +144,7 @@ def side_by_side(left: np.ndarray, right: np.ndarray) -> Pair:
     pair = []
     for sign in (1.0, -1.0):
         T = np.eye(4)
-        T[:2, :2] = [[math.cos(heading), -math.sin(heading)], [math.sin(heading), math.cos(heading)]]
+        T[:3, :3] = rot.rotation_about_z(heading)
         T[:3, 3] = mid + sign * half * across
         T[2, 3] = 0.0
         pair.append(T)
@@ -423,7 +414,7 @@ class SwingPlan:
         supports[self.i] = down
         return StepTargets(T_world_sole=(soles[0], soles[1]), v_world_sole_m_s=(velocities[0], velocities[1]),
                            supports=(supports[0], supports[1]), dcm_xy_m=np.array(balance, float),
-                           zmp_xy_m=np.array(balance, float), R_world_trunk=_rot_z(yaw_of(self.T_stand[:3, :3])),
+                           zmp_xy_m=np.array(balance, float), R_world_trunk=rot.rotation_about_z(yaw_of(self.T_stand[:3, :3])),
                            dcm_gain_1_s=SWING_DCM_GAIN_1_S)
 
 
@@ -432,9 +423,6 @@ def _smoothstep(x: float) -> float:
     return x * x * (3 - 2 * x)
 
 
-def _rot_z(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 # ----------------------------------------------------------------------------- a reference's footwork

@@ -14,9 +14,6 @@ EXIT_NOT_BUILT = 2
 EXIT_BAD_INPUT = 1
 
 NOT_BUILT: dict[str, str] = {
-    "run": "the streaming engine, REPL and simulation (issue 8; Zenoh and the browser view: issue 9)",
-    "replay": "session replay (issue 8)",
-    "export": "session export (issue 8)",
 }
 
 DESCRIPTION = """\
@@ -48,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config for real deployments")
     run.add_argument("--port", type=int, default=8080, help="browser view port (default 8080)")
     run.add_argument("--robot", default="g1", help="Zenoh key prefix (default g1)")
+    run.add_argument("--steps", type=int, help="sampler steps per re-plan (default 5, the interactive sampler)")
 
     gen = _add(sub, "generate", help="generate, reconstruct or forecast one motion")
     gen.add_argument("--prompt", required=True, help="what the person does, e.g. 'wave with the right hand'")
@@ -240,6 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp = _add(sub, "replay", help="replay a recorded session")
     rp.add_argument("mcap", type=Path, help="recorded session (.mcap)")
     rp.add_argument("--headless", action="store_true", help="no browser view")
+    rp.add_argument("--fast", action="store_true", help="simulate as fast as the CPU allows, not in real time")
     ex = _add(sub, "export", help="export a recorded session")
     ex.add_argument("mcap", type=Path, help="recorded session (.mcap)")
     ex.add_argument("--bvh", type=Path, help="write the session's SMPL motion as BVH")
@@ -270,6 +269,21 @@ def main(argv: list[str] | None = None) -> int:
     from engine.errors import EgoPriMoError
 
     try:
+        if name == "run":
+            from app.run_command import run_command
+
+            return run_command(getattr(args, "headless", False), getattr(args, "source", "sim"),
+                               getattr(args, "mode", "generate"), getattr(args, "script", None),
+                               getattr(args, "duration", None), getattr(args, "record", None),
+                               getattr(args, "checkpoint", None), getattr(args, "steps", None))
+        if name == "replay":
+            from app.session_commands import replay_command
+
+            return replay_command(args.mcap, args.headless, realtime=not args.fast)
+        if name == "export":
+            from app.session_commands import export_command
+
+            return export_command(args.mcap, args.bvh, args.csv)
         if name == "data synth":
             from app.data_commands import synth
 

@@ -755,7 +755,7 @@ class _Reference:
         return array[k] if len(array) == 1 else (1 - a) * array[k] + a * array[k + 1]
 
 
-def _blend_rotation(R_a: np.ndarray, R_b: np.ndarray, alpha: float) -> np.ndarray:
+def blend_rotation(R_a: np.ndarray, R_b: np.ndarray, alpha: float) -> np.ndarray:
     """R_a turned toward R_b by the fraction alpha of the relative rotation."""
     if alpha >= 1.0:
         return R_b
@@ -884,7 +884,7 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
         controller.set_reference(
             q_target, qd_target,
             com_offset_m=alpha * com_offset,
-            R_world_torso=_blend_rotation(R_torso_start, ref.R_world_torso[k_ref], alpha),
+            R_world_torso=blend_rotation(R_torso_start, ref.R_world_torso[k_ref], alpha),
             contacts=contacts, steps=steps)
         tau = controller.step(state)
         # measurements of the state the controller just loaded

@@ -1,0 +1,286 @@
+"""One live session: the simulated G1, its head camera, the streaming engine and the
+commands that steer them. The REPL, scripted runs (and the Zenoh bridge and the browser
+view) all drive a session through `LiveSession.handle(line)`.
+
+Threads: the control loop (`control`: physics, the QP, the head camera at `camera_fps`,
+the clock) runs on its own thread, paced to the wall clock; the engine plans on
+`planner` and encodes egocentric frames on `ego-encoder`; the caller's thread (the REPL)
+only sends commands and reads `status()`, so typing never blocks the simulation.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from engine.checkpoint import LoadedCheckpoint
+from engine.errors import EgoPriMoError
+from engine.streaming import MODES, StreamConfig, StreamError, StreamingEngine
+from robot.live import LiveTracker
+from robot.sim import SimulatedG1
+
+log = logging.getLogger(__name__)
+
+HELP = {
+    "/help": "this list",
+    "/mode generate|mimic": "prompt-driven generation, or mimicking an egocentric stream",
+    "/source": "where the egocentric input comes from (this session's source)",
+    "/record start [F.mcap]|stop": "record the session to MCAP",
+    "/stop": "hold the pose now (until the next prompt)",
+    "/reset": "reset the simulation and the engine (back to the idle prompt)",
+    "/status": "mode, prompt, real-time factor, re-plan latency, falls",
+    "/steps N": "sampler steps per re-plan (1-100; default 5)",
+    "/quit": "end the session",
+}
+
+
+class CommandError(EgoPriMoError, ValueError):
+    """A line the session does not understand; the answer says what it takes."""
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    camera_fps: float = 10.0  # head camera frames into the egocentric buffer
+    camera_size_px: int = 128  # square; the synthetic world's ego frames are 128 x 128
+    realtime: bool = True  # pace the simulation to the wall clock
+    stream: StreamConfig = field(default_factory=StreamConfig)
+
+
+@dataclass
+class Answer:
+    """What a command did: one line for the user; `quit` ends the session."""
+
+    text: str
+    ok: bool = True
+    quit: bool = False
+
+
+class LiveSession:
+    """sim + tracker + engine, steered by `handle(line)`. `start()` makes the first plan
+    (one model call) and starts the control loop; `close()` stops everything."""
+
+    def __init__(self, checkpoint: LoadedCheckpoint, config: SessionConfig = SessionConfig(),
+                 mode: str = "generate", source: str = "sim", say: Callable[[str], None] | None = None):
+        if mode not in MODES:
+            raise CommandError(f"unknown mode {mode!r}; the modes are {', '.join(MODES)}")
+        self.config = config
+        self.source = source
+        self.say = say or (lambda text: log.info(text))
+        self.sim = SimulatedG1(realtime=config.realtime)
+        self.tracker = LiveTracker(self.sim)
+        self.engine = StreamingEngine(checkpoint, config.stream, mode=mode)
+        self.engine.error_listeners.append(lambda message: self.say(f"engine: {message}"))
+        self.recorder = None
+        self.tick_listeners: list[Callable[[LiveSession, object], None]] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._failed: BaseException | None = None
+        self._reset_requested = threading.Event()
+        self._ticks: deque[tuple[float, float]] = deque(maxlen=2000)  # (wall s, clock s)
+        self._next_camera_s = 0.0
+        self._next_record_s = 0.0
+        self.ticks = 0
+        self.walk_warned = False
+
+    # -- life cycle
+    def start(self) -> None:
+        self.engine.start(0.0)
+        self.tracker.reset(self.engine.joints_at)
+        self._thread = threading.Thread(target=self._control_loop, name="control", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+        self.engine.close()
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        if self._thread is None:
+            self.sim.close()  # else the control thread closed it: its GL context lives there
+
+    def request_stop(self) -> None:
+        """End the control loop (the caller then `close()`s)."""
+        self._stop.set()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def clock_s(self) -> float:
+        return self.tracker.clock_s
+
+    def wait_until(self, clock_s: float, timeout_s: float | None = None) -> bool:
+        """Block until the session clock reaches clock_s (False if the loop stopped first)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while self.running and self.clock_s < clock_s:
+            if deadline is not None and time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        if self._failed is not None:
+            raise self._failed
+        return self.clock_s >= clock_s
+
+    # -- commands
+    def handle(self, line: str) -> Answer:
+        """A prompt or a slash command, as typed; never raises for bad input."""
+        if not isinstance(line, str):
+            return Answer(f"expected text, got {type(line).__name__}", ok=False)
+        text = line.strip()
+        try:
+            answer = self._command(text) if text.startswith("/") else self._prompt(text)
+        except (CommandError, StreamError) as error:
+            answer = Answer(str(error), ok=False)
+        if self.recorder is not None:
+            self.recorder.command(self.clock_s, text, answer.text, answer.ok)
+        return answer
+
+    def _prompt(self, text: str) -> Answer:
+        cleaned = self.engine.prompt(text)
+        return Answer(f"prompt: {cleaned!r} (re-planning now)")
+
+    def _command(self, text: str) -> Answer:
+        verb, _, arg = text.partition(" ")
+        arg = arg.strip()
+        if verb == "/help":
+            width = max(len(k) for k in HELP)
+            return Answer("\n".join(f"{k.ljust(width)}  {v}" for k, v in HELP.items())
+                          + "\nanything else is a prompt, e.g. 'wave your right hand'")
+        if verb == "/quit":
+            return Answer("bye", quit=True)
+        if verb == "/stop":
+            self.engine.hold()
+            return Answer("holding the pose (a prompt moves on)")
+        if verb == "/reset":
+            self._reset_requested.set()
+            return Answer("resetting the simulation and the engine")
+        if verb == "/status":
+            return Answer(self.status_line())
+        if verb == "/steps":
+            try:
+                steps = int(arg)
+            except ValueError:
+                raise CommandError(f"/steps takes an integer from 1 to 100, got {arg!r}") from None
+            return Answer(f"sampler steps: {self.engine.set_steps(steps)}")
+        if verb == "/mode":
+            if not arg:
+                return Answer(f"mode: {self.engine.mode} (choose from {', '.join(MODES)})")
+            self.engine.set_mode(arg)
+            return Answer(f"mode: {arg}")
+        if verb == "/source":
+            if arg and arg != self.source:
+                raise CommandError(f"this session's source is {self.source!r}; start `egoprimo run --source {arg}` "
+                                   "to use another")
+            return Answer(f"source: {self.source}")
+        if verb == "/record":
+            return self._record(arg)
+        raise CommandError(f"unknown command {verb!r}; /help lists the commands")
+
+    def _record(self, arg: str) -> Answer:
+        action, _, path = arg.partition(" ")
+        if action == "start":
+            if self.recorder is not None:
+                raise CommandError(f"already recording to {self.recorder.path}; /record stop first")
+            target = Path(path.strip() or time.strftime("egoprimo-%Y%m%d-%H%M%S.mcap"))
+            self.start_recording(target)
+            return Answer(f"recording to {self.recorder.path}")
+        if action == "stop":
+            if self.recorder is None:
+                raise CommandError("not recording; /record start [F.mcap] starts")
+            path = self.recorder.path
+            self.stop_recording()
+            return Answer(f"recording closed: {path}")
+        raise CommandError(f"/record takes start [F.mcap] or stop, got {arg!r}")
+
+    def start_recording(self, path: Path) -> None:
+        from app.recording import SessionRecorder
+
+        recorder = SessionRecorder(path, mode=self.engine.mode, source=self.source)
+        recorder.plan(self.engine.plan)
+        self.engine.plan_listeners.append(recorder.plan)
+        self.recorder = recorder
+
+    def stop_recording(self) -> None:
+        recorder, self.recorder = self.recorder, None
+        if recorder is not None:
+            if recorder.plan in self.engine.plan_listeners:
+                self.engine.plan_listeners.remove(recorder.plan)
+            recorder.close()
+
+    # -- status
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall second over the last ~2 s."""
+        ticks = list(self._ticks)
+        if len(ticks) < 2:
+            return math.nan
+        wall0, clock0 = next(((w, c) for w, c in ticks if w >= ticks[-1][0] - 2.0), ticks[0])
+        wall = ticks[-1][0] - wall0
+        return (ticks[-1][1] - clock0) / wall if wall > 0 else math.nan
+
+    def status_line(self) -> str:
+        s = self.engine.status()
+        parts = [f"mode {s.mode}", f"prompt {s.prompt!r}" + (" (holding)" if s.holding else ""),
+                 f"t {self.clock_s:.1f} s", f"RTF {self.real_time_factor():.2f}",
+                 f"re-plan {1e3 * s.last_replan_s:.0f} ms (median {1e3 * s.median_replan_s:.0f})",
+                 f"plans {s.replans}", f"falls {self.tracker.falls}"]
+        if s.errors:
+            parts.append(f"errors {s.errors}")
+        if self.recorder is not None:
+            parts.append(f"recording {self.recorder.path.name}")
+        return " | ".join(parts)
+
+    # -- the control loop
+    def _control_loop(self) -> None:
+        try:
+            while not self._stop.is_set():
+                if self._reset_requested.is_set():
+                    self._reset_requested.clear()
+                    self.engine.reset(self.clock_s)
+                    self.tracker.reset(self.engine.joints_at)
+                    self._next_camera_s = self.clock_s
+                    self.say("reset: standing, idle prompt")
+                self._tick()
+        except BaseException as error:  # the loop's death must be visible, not silent
+            self._failed = error
+            log.exception("the control loop stopped")
+            self.say(f"the control loop stopped: {type(error).__name__}: {error}")
+        finally:
+            self.sim.close()
+
+    def _tick(self) -> None:
+        t = self.clock_s
+        self.engine.advance(t)
+        if t >= self._next_camera_s - 1e-9:
+            size = self.config.camera_size_px
+            image = self.sim.render_head_camera(size, size)
+            pose7 = self.sim.head_camera_pose()
+            if self.engine.mode == "generate":  # mimic's frames come from the wearer's source
+                self.engine.ego.push_frame(t, image)
+            if self.recorder is not None:
+                self.recorder.ego_frame(t, image, pose7)
+            self._next_camera_s += 1.0 / self.config.camera_fps
+        report = self.tracker.tick(self.engine.joints_at)
+        self.ticks += 1
+        self._ticks.append((time.perf_counter(), self.clock_s))
+        if report.fell is not None:
+            self.say(f"fall at t={report.fell.time_s:.1f} s ({report.fell.reason}); the robot restarts standing")
+            self.tracker.reset(self.engine.joints_at)
+        if self.tracker.walking_reference and not self.walk_warned:
+            self.walk_warned = True
+            self.say("the motion walks; the live loop keeps the feet planted (stepping runs in "
+                     "`egoprimo robot track` for now), so the robot follows it in place")
+        recorder = self.recorder
+        if recorder is not None and t >= self._next_record_s - 1e-9:
+            recorder.motion(t, *self.engine.pose_at(t), self.engine.joints_at(t))
+            recorder.robot_state(t, self.sim.observe())
+            self._next_record_s = max(self._next_record_s + 1.0 / 30.0, t - 0.1)
+        for listener in list(self.tick_listeners):
+            listener(self, report)

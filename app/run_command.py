@@ -1,0 +1,178 @@
+"""`egoprimo run`: the live session, from the REPL or from a script.
+
+A script is a text file of lines `[T] TEXT`: TEXT is a prompt or a slash command, T the
+session clock (simulated seconds) to send it at; a line without T comes `SCRIPT_GAP_S`
+after the previous one; a line starting with `#` is a comment. Without --duration a scripted run ends 8 s
+after its last line.
+"""
+
+from __future__ import annotations
+
+import re
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from engine.errors import EgoPriMoError
+
+SCRIPT_GAP_S = 4.0
+SCRIPT_TAIL_S = 8.0
+STATUS_EVERY_S = 1.0
+_LINE = re.compile(r"^\s*(?:(\d+(?:\.\d*)?)\s+)?(.*?)\s*$")
+
+
+class ScriptError(EgoPriMoError, ValueError):
+    """A script line that cannot be read (the message names the file and line)."""
+
+
+@dataclass(frozen=True)
+class ScriptLine:
+    time_s: float
+    text: str
+    line_number: int
+
+
+def parse_script(path: Path) -> list[ScriptLine]:
+    try:
+        raw = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ScriptError(f"cannot read the script {path}: {error}") from error
+    lines, t = [], 0.0
+    for number, text in enumerate(raw.splitlines(), 1):
+        text = text.strip()
+        if not text or text.startswith("#"):
+            continue
+        match = _LINE.match(text)
+        stamp, body = match.group(1), match.group(2)
+        if stamp is not None:
+            when = float(stamp)
+            if lines and when < lines[-1].time_s:
+                raise ScriptError(f"{path}:{number}: time {when:g} s comes before the previous line's "
+                                  f"{lines[-1].time_s:g} s; lines must be in time order")
+            t = when
+        elif lines:
+            t = lines[-1].time_s + SCRIPT_GAP_S
+        if not body:
+            raise ScriptError(f"{path}:{number}: a time with nothing to send")
+        lines.append(ScriptLine(t, body, number))
+    if not lines:
+        raise ScriptError(f"{path} holds no prompts or commands")
+    return lines
+
+
+def run_command(headless: bool, source: str, mode: str, script: Path | None, duration: float | None,
+                record: Path | None, checkpoint: Path | None, steps: int | None = None) -> int:
+    from app.live_session import LiveSession, SessionConfig
+    from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
+
+    if source != "sim":
+        raise EgoPriMoError(f"--source {source}: only the simulated robot's head camera (sim) is built so far; "
+                            "clip, video and Zenoh sources come next")
+    if duration is not None and not duration > 0:
+        raise EgoPriMoError(f"--duration must be > 0 simulated seconds, got {duration}")
+    lines = parse_script(script) if script is not None else None
+    if not headless:
+        print("egoprimo: the browser view is not built yet (issue 9); running without it", file=sys.stderr)
+    ckpt_dir = checkpoint or shipped_checkpoint_dir()
+    print(f"loading {ckpt_dir} ...", flush=True)
+    session = LiveSession(load_checkpoint(ckpt_dir), SessionConfig(), mode=mode, source=source,
+                          say=lambda text: print(f"[{session.clock_s:6.2f} s] {text}", flush=True))
+    if steps is not None:
+        session.engine.set_steps(steps)
+    interrupted = False
+    previous = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        session.start()
+        if record is not None:
+            session.start_recording(record)
+            print(f"recording to {record}", flush=True)
+        if lines is not None:
+            end_s = duration if duration is not None else lines[-1].time_s + SCRIPT_TAIL_S
+            _run_script(session, lines, end_s)
+        elif sys.stdin.isatty():
+            from app.repl import run_repl
+
+            print("type a prompt (e.g. 'wave your right hand') or /help; Ctrl-D or /quit ends", flush=True)
+            if duration is not None:
+                _stop_after(session, duration)
+            run_repl(session)
+        else:
+            _run_stdin(session, duration)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        recorded = session.recorder.path if session.recorder is not None else None
+        summary = _summary(session)
+        session.close()
+        print(("interrupted; " if interrupted else "") + summary, flush=True)
+        if recorded is not None:
+            print(f"recording written: {recorded}", flush=True)
+    return 130 if interrupted else 0
+
+
+def _run_script(session, lines: list[ScriptLine], end_s: float) -> None:
+    next_status = STATUS_EVERY_S
+    pending = list(lines)
+    while session.running and session.clock_s < end_s:
+        while pending and pending[0].time_s <= session.clock_s:
+            item = pending.pop(0)
+            answer = session.handle(item.text)
+            print(f"[{session.clock_s:6.2f} s] > {item.text}\n           {answer.text}", flush=True)
+            if answer.quit:
+                return
+        if session.clock_s >= next_status:
+            print(f"[{session.clock_s:6.2f} s] {session.status_line()} | {_body_line(session)}", flush=True)
+            next_status += STATUS_EVERY_S
+        time.sleep(0.01)
+
+
+def _run_stdin(session, duration: float | None) -> None:
+    """Lines from a pipe, as if typed; ends at end of input (or --duration)."""
+    import threading
+
+    if duration is not None:
+        _stop_after(session, duration)
+    done = threading.Event()
+
+    def read():
+        for line in sys.stdin:
+            if not line.strip():
+                continue
+            answer = session.handle(line)
+            print(f"[{session.clock_s:6.2f} s] > {line.strip()}\n           {answer.text}", flush=True)
+            if answer.quit:
+                break
+        done.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    while session.running and not done.is_set():
+        time.sleep(0.05)
+
+
+def _stop_after(session, duration_s: float) -> None:
+    import threading
+
+    def watch():
+        session.wait_until(duration_s)
+        session.request_stop()
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _body_line(session) -> str:
+    """Where the SMPL body's wrists and pelvis are (m), so a log shows what the motion does."""
+    joints = session.engine.joints_at(session.clock_s)
+    return (f"body: pelvis z {joints[0, 2]:.2f}, wrists z L {joints[20, 2]:.2f} / R {joints[21, 2]:.2f} m, "
+            f"pelvis xy ({joints[0, 0]:.2f}, {joints[0, 1]:.2f})")
+
+
+def _summary(session) -> str:
+    s = session.engine.status()
+    return (f"ran {session.clock_s:.1f} simulated s: {s.replans} plans, re-plan median {1e3 * s.median_replan_s:.0f} ms, "
+            f"prompt-to-motion {1e3 * s.prompt_to_motion_s:.0f} ms (last prompt), falls {session.tracker.falls}, "
+            f"engine errors {s.errors}")
+

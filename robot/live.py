@@ -1,0 +1,191 @@
+"""Following a streamed SMPL reference on the simulated G1, one control tick at a time.
+
+`robot.control.track` runs a whole clip known in advance; the live app has no clip, only
+a reference that the streaming engine keeps changing. `LiveTracker.tick(joints_at)` asks
+for the reference's SMPL joints one 30 fps frame ahead of the clock, retargets that frame
+online (the warm-started placo kinematics QP of robot.retarget, ~1 ms), and drives the
+whole-body QP controller (robot.control) toward the retargeted pose at the control rate,
+interpolating between retargeted frames.
+
+Stand-in, labelled: the live loop keeps both feet planted. The joints, the torso and the
+CoM height follow the reference (waves, reaches, squats, bows), but a reference that walks
+or turns is not stepped yet (robot.stepping plans walks of known clips; planning one takes
+0.2-3 s, so the live loop must plan off the control thread first): the reference is moved
+so that its feet stay where they were, and the robot follows its posture in place.
+`walking_reference` turns True once the reference's feet have moved `walk_warning_m`, so
+the app can say so.
+
+The clock (`clock_s`) runs on across falls: a fall resets the simulation (whose own time
+restarts at 0), the controller and the retargeter, and `falls` counts it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from engine import rotations as rot
+from engine.errors import EgoPriMoError
+from robot.control import FallEvent, WholeBodyController, blend_rotation
+from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, yaw_of
+from robot.sim import SimulatedG1
+
+log = logging.getLogger(__name__)
+
+REFERENCE_FPS = 30.0
+SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
+
+
+class LiveReferenceError(EgoPriMoError, ValueError):
+    """The streamed reference could not be used (non-finite joints, a failed retarget)."""
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    ramp_in_s: float = 0.5  # from the stand pose to the reference after a (re)start
+    walk_warning_m: float = 0.25  # the reference's feet this far from where they started: it walks
+
+
+@dataclass
+class TickReport:
+    """What one tick did, for the status line, the recorder and the view."""
+
+    clock_s: float
+    torques_nm: np.ndarray  # (29,)
+    q_ref_rad: np.ndarray  # (29,)
+    fell: FallEvent | None = None
+    reference_error: str = ""
+
+
+class LiveTracker:
+    """sim + controller + online retargeter for a reference given as joints_at(t_s) -> (24, 3)."""
+
+    def __init__(self, sim: SimulatedG1, controller: WholeBodyController | None = None,
+                 retarget_config: RetargetConfig = RetargetConfig(), config: LiveConfig = LiveConfig()):
+        self.sim = sim
+        self.controller = controller or WholeBodyController()
+        self.retargeter = Retargeter(retarget_config, fps=REFERENCE_FPS)
+        self.config = config
+        self.clock_offset_s = 0.0
+        self.falls = 0
+        self.fall_events: list[FallEvent] = []
+        self.reference_errors = 0
+        self.walking_reference = False
+        self._frames: dict[int, tuple[np.ndarray, np.ndarray, float, np.ndarray]] = {}
+        self._started_s = 0.0
+        self._feet0_xy: np.ndarray | None = None
+
+    @property
+    def clock_s(self) -> float:
+        return self.clock_offset_s + self.sim.time_s
+
+    @property
+    def dt_s(self) -> float:
+        return self.controller.config.control_dt_s
+
+    def reset(self, joints_at: Callable[[float], np.ndarray]) -> None:
+        """(Re)start from the stand pose with the reference's current frame (keeps the clock)."""
+        self.clock_offset_s = self.clock_s
+        self.sim.reset()
+        state = self.sim.observe()
+        self.controller.reset(state)
+        self._q_stand = np.asarray(state.joint_pos_rad, float).copy()
+        self._R_torso_start = self.controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
+        self._yaw_sim0 = yaw_of(self.controller.robot.get_T_world_frame("pelvis")[:3, :3])
+        k = self._frame_at(self.clock_s)
+        self._feet0_xy = None
+        joints0 = self._planted(self._checked(joints_at(k / REFERENCE_FPS)))
+        self.retargeter.reset(joints0)
+        robot = self.retargeter.robot
+        self._yaw_ref0 = yaw_of(robot.get_T_world_frame("pelvis")[:3, :3])
+        self._com_ref0 = np.asarray(robot.com_world(), float).copy()
+        self._frames = {k: self._read_retargeter()}
+        self._started_s = self.clock_s
+
+    def tick(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
+        """One control tick: retarget what is due, set the controller's reference, step the
+        QP, act and advance the physics by one control period."""
+        t = self.clock_s
+        error = ""
+        k = self._frame_at(t)
+        for kk in (k, k + 1):
+            if kk not in self._frames:
+                try:
+                    self._retarget(kk, joints_at)
+                except (LiveReferenceError, RetargetInputError, RetargetSolveError) as err:
+                    # keep the last good frame: the motors never see a bad reference
+                    error = str(err)
+                    self.reference_errors += 1
+                    self._frames[kk] = self._frames[max(self._frames)]
+        for old in [f for f in self._frames if f < k - 1]:
+            del self._frames[old]
+        q0, _, com0_z, R0 = self._frames[k]
+        q1, _, com1_z, _ = self._frames[k + 1]
+        a = float(np.clip(t * REFERENCE_FPS - k, 0.0, 1.0))
+        q_ref = (1 - a) * q0 + a * q1
+        qd_ref = (q1 - q0) * REFERENCE_FPS
+        alpha = min(1.0, (t - self._started_s) / self.config.ramp_in_s) if self.config.ramp_in_s > 0 else 1.0
+        alpha = alpha * alpha * (3 - 2 * alpha)
+        q_target = (1 - alpha) * self._q_stand + alpha * q_ref
+        com_offset = np.array([0.0, 0.0, alpha * ((1 - a) * com0_z + a * com1_z - self._com_ref0[2])])
+        R_torso = blend_rotation(self._R_torso_start, R0, alpha)
+        state = self.sim.observe()
+        self.controller.set_reference(q_target, alpha * qd_ref, com_offset_m=com_offset, R_world_torso=R_torso)
+        tau = self.controller.step(state)
+        report = TickReport(t, tau, q_target, reference_error=error)
+        if self.controller.fall is not None:
+            event = self.controller.fall
+            self.falls += 1
+            self.fall_events.append(event)
+            log.warning("live: %s; resetting the simulation", self.controller.last_message)
+            report.fell = event
+            return report
+        self.sim.act(tau)
+        self.sim.step(self.controller.config.physics_steps_per_tick)
+        return report
+
+    # -- pieces
+    @staticmethod
+    def _frame_at(t_s: float) -> int:
+        return int(math.floor(t_s * REFERENCE_FPS + 1e-6))
+
+    @staticmethod
+    def _checked(joints: np.ndarray) -> np.ndarray:
+        joints = np.asarray(joints, float)
+        if joints.shape != (24, 3) or not np.isfinite(joints).all():
+            raise LiveReferenceError(f"the reference gave joints of shape {joints.shape} "
+                                     f"({'finite' if np.isfinite(joints).all() else 'non-finite'}); "
+                                     "need (24, 3) finite SMPL joints in m")
+        return joints
+
+    def _retarget(self, k: int, joints_at: Callable[[float], np.ndarray]) -> None:
+        joints = self._planted(self._checked(joints_at(k / REFERENCE_FPS)))
+        self.retargeter.step(joints, (True, True))
+        self._frames[k] = self._read_retargeter()
+
+    def _planted(self, joints: np.ndarray) -> np.ndarray:
+        """The reference moved so its feet stay where they were at reset: the feet are
+        planted, so the body's posture over its feet is what the robot can follow (a
+        shuffle of the feet, kept, would lean the robot over its planted soles)."""
+        feet_xy = 0.5 * (joints[SMPL_LEFT_ANKLE, :2] + joints[SMPL_RIGHT_ANKLE, :2])
+        if self._feet0_xy is None:
+            self._feet0_xy = feet_xy
+        drift = feet_xy - self._feet0_xy
+        if np.linalg.norm(drift) >= self.config.walk_warning_m:
+            self.walking_reference = True
+        out = joints.copy()
+        out[:, :2] -= drift
+        return out
+
+    def _read_retargeter(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """(q (29,), pelvis (3,), CoM height m, torso orientation in the sim's heading)."""
+        frame = self.retargeter.current_frame()
+        robot = self.retargeter.robot
+        R_align = rot.rotation_about_z(self._yaw_sim0 - self._yaw_ref0)
+        R_torso = R_align @ robot.get_T_world_frame("torso_link")[:3, :3]
+        return (np.asarray(frame.joint_pos, float).copy(), np.asarray(frame.root_pos, float).copy(),
+                float(robot.com_world()[2]), R_torso)

@@ -1,0 +1,173 @@
+"""engine/streaming.py on the shipped checkpoint: prompts, re-plans, continuity, hold, errors."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
+from engine.encoders import TextEncoder
+from engine.streaming import (EgoBuffer, PromptError, StreamConfig, StreamError, StreamingEngine,
+                              check_prompt)
+
+SHOULDER_R, WRIST_R, SHOULDER_L, WRIST_L = 17, 21, 16, 20
+
+
+@pytest.fixture(scope="module")
+def text_encoder():
+    return TextEncoder()
+
+
+def _engine(text_encoder, checkpoint=None, **config):
+    return StreamingEngine(checkpoint or load_checkpoint(shipped_checkpoint_dir()), StreamConfig(**config),
+                           text_encoder=text_encoder)
+
+
+def _run_clock(engine, t0_s, t1_s, step_s=1 / 30, wait_plans=True):
+    """Advance the clock like a control loop, letting the planner finish each re-plan it starts."""
+    joints = []
+    t = t0_s
+    while t < t1_s:
+        before = engine.status().replans
+        engine.advance(t)
+        if wait_plans and engine._replan_now or (not engine._holding and t >= engine._next_replan_s):
+            engine.wait_for_plan(before, timeout_s=30)
+        joints.append(engine.joints_at(t))
+        t += step_s
+    return np.array(joints)
+
+
+def test_check_prompt_messages():
+    assert check_prompt("  wave   your right hand ", 100) == "wave your right hand"
+    with pytest.raises(PromptError, match="empty prompt"):
+        check_prompt("   ", 100)
+    with pytest.raises(PromptError, match="prompt too long: 101 characters, the limit is 100"):
+        check_prompt("x" * 101, 100)
+    with pytest.raises(PromptError, match="control characters"):
+        check_prompt("wave\x07", 100)
+    with pytest.raises(PromptError, match="a prompt is text, got bytes"):
+        check_prompt(b"wave", 100)
+
+
+def test_config_is_checked():
+    with pytest.raises(StreamError, match="replan_every_s must be > 0"):
+        StreamConfig(replan_every_s=0)
+    with pytest.raises(StreamError, match="buffer_s must hold"):
+        StreamConfig(buffer_s=1.0)
+
+
+def test_a_prompt_changes_the_motion_within_one_replan(text_encoder):
+    engine = _engine(text_encoder)
+    try:
+        first = engine.start(0.0)
+        assert first.task == "gen" and first.prompt == "stand still"
+        _run_clock(engine, 0.0, 1.0)
+        standing = engine.joints_at(1.0)
+        assert standing[WRIST_R, 2] < standing[SHOULDER_R, 2]
+        before = engine.status().replans
+        assert engine.prompt("raise both hands") == "raise both hands"
+        engine.advance(1.0)
+        plan = engine.wait_for_plan(before, timeout_s=30)
+        assert plan.prompt == "raise both hands" and plan.task == "gen"  # the very next plan answers it
+        assert engine.status().prompt_to_motion_s > 0
+        joints = _run_clock(engine, 1.0, 4.0)
+        up = (joints[:, WRIST_R, 2] > joints[:, SHOULDER_R, 2]) & (joints[:, WRIST_L, 2] > joints[:, SHOULDER_L, 2])
+        assert up.sum() >= 15, f"both wrists over the shoulders for only {up.sum()} of {len(up)} frames"
+    finally:
+        engine.close()
+
+
+def test_replans_continue_without_jumps(text_encoder):
+    engine = _engine(text_encoder)
+    try:
+        engine.start(0.0)
+        engine.prompt("walk forward")
+        engine.advance(0.0)
+        engine.wait_for_plan(1, timeout_s=30)
+        joints = _run_clock(engine, 0.0, 6.0)
+        status = engine.status()
+        assert status.replans >= 6  # the walk's generation, then forecasts every 0.5 s
+        step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(axis=1)  # (T-1,) fastest joint per frame, m
+        assert step.max() < 0.12, f"a joint jumped {step.max():.3f} m in one frame at t={step.argmax() / 30:.2f} s"
+        assert joints[-1, 0, 0] - joints[0, 0, 0] > 1.0  # and it does walk forward (+x)
+    finally:
+        engine.close()
+
+
+def test_hold_keeps_the_pose_until_the_next_prompt(text_encoder):
+    engine = _engine(text_encoder)
+    try:
+        engine.start(0.0)
+        _run_clock(engine, 0.0, 1.5)
+        engine.hold()
+        held = _run_clock(engine, 1.5, 3.5, wait_plans=False)
+        assert engine.status().holding
+        assert np.abs(held[-1] - held[int(0.5 * 30)]).max() < 1e-9  # after the blend: not a joint moves
+        before = engine.status().replans
+        engine.prompt("squat down")
+        engine.advance(3.5)
+        assert engine.wait_for_plan(before, timeout_s=30).prompt == "squat down"
+        assert not engine.status().holding
+    finally:
+        engine.close()
+
+
+def test_non_finite_model_output_is_reported_and_the_plan_goes_on(text_encoder):
+    checkpoint = load_checkpoint(shipped_checkpoint_dir())
+    engine = _engine(text_encoder, checkpoint)
+    errors = []
+    engine.error_listeners.append(errors.append)
+    try:
+        engine.start(0.0)
+        _run_clock(engine, 0.0, 1.0)
+        plan = engine.plan
+        with torch.no_grad():  # a broken model: a real network whose output layer is NaN
+            for p in checkpoint.model.parameters():
+                p.fill_(float("nan"))
+        engine.prompt("wave your right hand")
+        engine.advance(1.0)
+        deadline = 0
+        while not errors and deadline < 300:
+            engine.wait_for_plan(plan.index + 10, timeout_s=0.1)
+            deadline += 1
+        assert errors and "re-plan failed, the previous plan goes on" in errors[0] and "non-finite" in errors[0]
+        assert engine.plan.index == plan.index  # the motion goes on with the last good plan
+        assert np.isfinite(engine.joints_at(2.0)).all()
+        assert engine.status().errors >= 1
+    finally:
+        engine.close()
+
+
+def test_ego_buffer_encodes_each_frame_once_and_keeps_its_span():
+    calls = []
+
+    class Counting:  # counts calls to the real encoder
+        def __init__(self):
+            from engine.encoders import ImageEncoder
+
+            self.inner = ImageEncoder()
+
+        def encode(self, frames):
+            calls.append(len(frames))
+            return self.inner.encode(frames)
+
+    buffer = EgoBuffer(2.0, Counting)
+    try:
+        rng = np.random.default_rng(0)
+        for k in range(30):
+            buffer.push_frame(k / 10, rng.integers(0, 255, (64, 64, 3), dtype=np.uint8))
+            buffer.push_head(k / 10, np.array([0, 0, 1.5, 1, 0, 0, 0.0]))
+        assert buffer.wait_idle(60)
+        times, feats = buffer.frames_between(0.0, 10.0)
+        assert sum(calls) + buffer.dropped == 30
+        assert feats.shape[1] == 1280 and times.min() >= 2.9 - 2.0 - 1e-6  # older frames left the buffer
+        heads = buffer.heads_at(np.array([2.0, 2.5, 2.9]))
+        assert heads.shape == (3, 7)
+        assert buffer.heads_at(np.array([0.0])) is None  # not covered any more
+        with pytest.raises(StreamError, match=r"\(H, W, 3\) uint8"):
+            buffer.push_frame(0.0, np.zeros((4, 4), np.float32))
+        with pytest.raises(StreamError, match="7 finite numbers"):
+            buffer.push_head(0.0, np.array([0, 0, math.nan, 1, 0, 0, 0]))
+    finally:
+        buffer.close()

@@ -1,0 +1,160 @@
+"""The live app end to end: the REPL (prompt-toolkit pipe input) steering the simulated G1,
+/stop, scripted runs, recordings killed with SIGKILL and replayed. Real model, real MuJoCo,
+real placo, real files."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from app.live_session import LiveSession, SessionConfig
+from app.recording import SessionRecorder, read_recording, RecordingError
+from app.run_command import ScriptError, parse_script
+from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _right_wrist_z(session):
+    return float(session.tracker.controller.robot.get_T_world_frame("right_wrist_yaw_link")[2, 3])
+
+
+@pytest.mark.slow
+def test_repl_prompts_move_the_robot_and_stop_holds(tmp_path):
+    from prompt_toolkit.input import create_pipe_input
+    from prompt_toolkit.output import DummyOutput
+
+    from app.repl import run_repl
+
+    printed = []
+    session = LiveSession(load_checkpoint(shipped_checkpoint_dir()), SessionConfig(), say=printed.append)
+    session.start()
+    try:
+        with create_pipe_input() as pipe:
+            repl = threading.Thread(target=run_repl, args=(session, tmp_path / "history", pipe, DummyOutput(),
+                                                           printed.append), daemon=True)
+            repl.start()
+            assert session.wait_until(1.0, timeout_s=60)
+            rest_z = _right_wrist_z(session)
+            pipe.send_text("\r")  # an empty line gets a one-line answer
+            pipe.send_text("/nonsense\r")
+            pipe.send_text("wave your right hand\r")
+            wrist = []
+            t_end = session.clock_s + 4.0
+            while session.clock_s < t_end:
+                wrist.append(_right_wrist_z(session))
+                time.sleep(0.02)
+            assert max(wrist) > rest_z + 0.15, f"the right wrist rose only {max(wrist) - rest_z:.3f} m"
+            pipe.send_text("/stop\r")
+            t_stop = session.clock_s
+            assert session.wait_until(t_stop + 1.5, timeout_s=30)  # the blend, and the robot settling on it
+            q0 = session.sim.observe().joint_pos_rad.copy()
+            assert session.wait_until(t_stop + 2.5, timeout_s=30)
+            q1 = session.sim.observe().joint_pos_rad
+            moved = np.abs(q1 - q0)
+            assert moved.max() < 0.05, f"joint {moved.argmax()} moved {moved.max():.3f} rad in 1 s while holding"
+            assert session.engine.status().holding
+            pipe.send_text("/status\r")
+            pipe.send_text("/quit\r")
+            repl.join(timeout=30)
+            assert not repl.is_alive()
+        text = "\n".join(printed)
+        assert "(empty line: type a prompt" in text
+        assert "unknown command '/nonsense'; /help lists the commands" in text
+        assert "prompt: 'wave your right hand' (re-planning now)" in text
+        assert "holding the pose" in text and "mode generate | prompt 'wave your right hand' (holding)" in text
+        assert session.tracker.falls == 0
+    finally:
+        session.close()
+
+
+@pytest.mark.slow
+def test_a_recording_killed_with_sigkill_replays_up_to_its_last_second(tmp_path):
+    script = tmp_path / "prompts.txt"
+    script.write_text("# raise, then stop\n0.5 raise both hands\n3 /stop\n")
+    record = tmp_path / "killed.mcap"
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "app", "run", "--headless", "--script", str(script),
+                             "--duration", "60", "--record", str(record)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    seen = []
+    try:
+        for line in proc.stdout:
+            seen.append(line)
+            if line.startswith("[  5."):  # 5 s of session clock
+                break
+        assert proc.poll() is None, "".join(seen)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    recording = read_recording(record)
+    assert recording.duration_s >= 4.0, (recording.duration_s, recording.problem)
+    lines = [c["line"] for _, c in recording.topic("/command")]
+    assert lines == ["raise both hands", "/stop"]
+    times, joints = recording.followed_joints()
+    assert joints.shape[1:] == (24, 3) and times[-1] >= 4.0
+    replay = subprocess.run([sys.executable, "-m", "app", "replay", str(record), "--headless", "--fast"],
+                            capture_output=True, text=True, env=env, timeout=300)
+    assert replay.returncode == 0, replay.stdout + replay.stderr
+    assert "> raise both hands" in replay.stdout and "falls: 0" in replay.stdout
+    bvh, csv = tmp_path / "s.bvh", tmp_path / "s.csv"
+    export = subprocess.run([sys.executable, "-m", "app", "export", str(record), "--bvh", str(bvh), "--csv", str(csv)],
+                            capture_output=True, text=True, env=env, timeout=120)
+    assert export.returncode == 0, export.stdout + export.stderr
+    assert bvh.read_text().startswith("HIERARCHY") and len(csv.read_text().splitlines()) == len(
+        recording.topic("/robot/state"))
+
+
+def test_recorder_round_trip_and_a_truncated_file(tmp_path):
+    path = tmp_path / "s.mcap"
+    recorder = SessionRecorder(path, flush_every_s=0.0)
+    rng = np.random.default_rng(0)
+    for k in range(20):
+        t = k / 30
+        recorder.motion(t, rng.normal(size=(24, 3)), rng.normal(size=3), rng.normal(size=(24, 3)))
+    recorder.command(0.1, "wave", "prompt: 'wave'", True)
+    recorder.ego_frame(0.1, rng.integers(0, 255, (32, 32, 3), dtype=np.uint8), np.array([0, 0, 1.5, 1, 0, 0, 0.0]))
+    size_before_close = path.stat().st_size
+    recorder.close()
+    full = read_recording(path)
+    assert full.complete and len(full.topic("/motion/smpl")) == 20
+    times, pose, trans = full.smpl_motion()
+    assert pose.shape == (20, 24, 3) and np.allclose(times, np.arange(20) / 30, atol=1e-9)
+    assert full.topic("/ego/image")[0][1]["format"] == "jpeg"
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: size_before_close - 7])  # killed: no summary, a message cut short
+    partial = read_recording(cut)
+    assert not partial.complete and "ends mid-record" in partial.problem
+    assert len(partial.topic("/motion/smpl")) == 20
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file")
+    with pytest.raises(RecordingError, match="not a readable MCAP recording"):
+        read_recording(tmp_path / "junk.mcap")
+    with pytest.raises(RecordingError, match="a recording is an .mcap file"):
+        SessionRecorder(tmp_path / "x.txt")
+
+
+def test_script_lines_times_and_errors(tmp_path):
+    path = tmp_path / "s.txt"
+    path.write_text("# comment\n1 wave your right hand\nsquat down\n10.5 /stop\n\n")
+    lines = parse_script(path)
+    assert [(x.time_s, x.text) for x in lines] == [(1.0, "wave your right hand"), (5.0, "squat down"), (10.5, "/stop")]
+    path.write_text("5 wave\n2 squat\n")
+    with pytest.raises(ScriptError, match=r"s.txt:2: time 2 s comes before the previous line's 5 s"):
+        parse_script(path)
+    path.write_text("# nothing\n")
+    with pytest.raises(ScriptError, match="holds no prompts or commands"):
+        parse_script(path)
+
+
+def test_run_refuses_an_unbuilt_source(capsys):
+    from app.cli import main
+
+    assert main(["run", "--headless", "--source", "video:x.mp4", "--duration", "1"]) == 1
+    assert "only the simulated robot's head camera (sim) is built so far" in capsys.readouterr().err

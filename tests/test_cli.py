@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from app.cli import EXIT_NOT_BUILT, NOT_BUILT, main
+from app.cli import NOT_BUILT, main
 from conftest import make_clip
 from test_importers import humanml_tree  # noqa: F401  (a fixture)
 from engine.data.clip import write_clip
@@ -26,14 +26,11 @@ def test_python_dash_m_works():
     assert out.returncode == 0 and "import" in out.stdout and "check" in out.stdout
 
 
-@pytest.mark.parametrize("argv", [
-    [], ["run", "--headless"],
-    ["replay", "s.mcap"], ["export", "s.mcap"],
-])
-def test_commands_not_built_yet_say_so_and_exit_2(argv, capsys):
-    assert main(argv) == EXIT_NOT_BUILT
-    err = capsys.readouterr().err
-    assert "not built yet" in err and "issue" in err
+def test_replay_and_export_of_a_missing_file_say_so(capsys, tmp_path):
+    assert main(["replay", str(tmp_path / "s.mcap"), "--headless"]) == 1
+    assert "no recording at" in capsys.readouterr().err
+    assert main(["export", str(tmp_path / "s.mcap")]) == 1
+    assert "say what to write: --bvh F.bvh and/or --csv F.csv" in capsys.readouterr().err
 
 
 def test_every_not_built_entry_names_an_issue():

@@ -77,7 +77,6 @@ class LiveSession:
         self.engine = StreamingEngine(checkpoint, config.stream, mode=mode)
         self.engine.error_listeners.append(lambda message: self.say(f"engine: {message}"))
         self.recorder = None
-        self.tick_listeners: list[Callable[[LiveSession, object], None]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._failed: BaseException | None = None
@@ -282,5 +281,3 @@ class LiveSession:
             recorder.motion(t, *self.engine.pose_at(t), self.engine.joints_at(t))
             recorder.robot_state(t, self.sim.observe())
             self._next_record_s = max(self._next_record_s + 1.0 / 30.0, t - 0.1)
-        for listener in list(self.tick_listeners):
-            listener(self, report)

@@ -83,7 +83,7 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
         session.engine.set_steps(steps)
     interrupted = False
     previous = signal.getsignal(signal.SIGTERM)
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         session.start()
         if record is not None:
@@ -112,6 +112,11 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
         if recorded is not None:
             print(f"recording written: {recorded}", flush=True)
     return 130 if interrupted else 0
+
+
+def _interrupt(signum, frame) -> None:
+    """SIGTERM ends a run as Ctrl-C does: the recording is closed, the summary printed."""
+    raise KeyboardInterrupt
 
 
 def _run_script(session, lines: list[ScriptLine], end_s: float) -> None:

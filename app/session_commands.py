@@ -47,7 +47,6 @@ def replay_command(path: Path, headless: bool = True, realtime: bool = True) -> 
         tracker = LiveTracker(sim)
         tracker.clock_offset_s = float(times[0])
         tracker.reset(reference)
-        tracker.clock_offset_s = float(times[0])
         joint_errors, started = [], time.perf_counter()
         while tracker.clock_s <= times[-1]:
             t = tracker.clock_s

@@ -37,7 +37,7 @@ def main() -> None:
 
     session = LiveSession(load_checkpoint(shipped_checkpoint_dir()), SessionConfig(), say=lambda text: None)
     session.start()
-    prompt_latency, rtf, replan, memory = [], [], [], []
+    prompt_latency, rtf, memory = [], [], []
     try:
         session.wait_until(2.0)
         rss0 = rss_mb()
@@ -58,14 +58,13 @@ def main() -> None:
                 memory.append(rss_mb() - rss0)
                 next_sample += 1.0
             time.sleep(0.01)
-        status = session.engine.status()
-        replan = [status.median_replan_s]
+        replan_median_s = session.engine.status().median_replan_s
     finally:
         session.close()
     result = {
         "duration_s": args.duration, "prompts": len(prompt_latency),
         "prompt_to_motion_median_ms": 1e3 * float(np.median(prompt_latency)) if prompt_latency else None,
-        "replan_median_ms_last_50": 1e3 * replan[0] if replan else None,
+        "replan_median_ms_last_50": 1e3 * replan_median_s,
         "real_time_factor_median": float(np.median(rtf)) if rtf else None,
         "real_time_factor_min": float(np.min(rtf)) if rtf else None,
         "rss_growth_mb_end": memory[-1] if memory else None,

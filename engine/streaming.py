@@ -136,10 +136,6 @@ class MotionPlan:
     def n_frames(self) -> int:
         return len(self.joints)
 
-    @property
-    def end_s(self) -> float:
-        return self.start_s + (self.n_frames - 1) / self.fps
-
     def frame_index(self, t_s: float) -> int:
         """The frame at or just before t_s (clamped to the plan)."""
         return int(np.clip(math.floor((t_s - self.start_s) * self.fps + 1e-6), 0, self.n_frames - 1))
@@ -244,10 +240,6 @@ class EgoBuffer:
         nearest = np.where(np.abs(t[prev] - times_s) < np.abs(t[idx] - times_s), prev, idx)
         return np.stack([heads[i][1] for i in nearest])
 
-    def latest_time_s(self) -> float | None:
-        with self._lock:
-            return self._frames[-1][0] if self._frames else None
-
     def clear(self) -> None:
         with self._lock:
             self._frames.clear()
@@ -303,7 +295,6 @@ class EngineStatus:
     last_replan_s: float  # wall-clock latency of the last re-plan
     median_replan_s: float  # over the last 50
     steps: int
-    plan_start_s: float
     errors: int
     last_error: str
     prompt_to_motion_s: float  # wall-clock seconds from the last prompt to the plan answering it
@@ -468,8 +459,6 @@ class StreamingEngine:
             self._previous = None
         self.ego.clear()
         plan = self._first_plan(float(now_s))
-        with self._lock:
-            self._active, self._previous, self._switch_s = plan, None, -math.inf
         self._install(plan, blend=False)
         return plan
 
@@ -495,7 +484,6 @@ class StreamingEngine:
                 mode=self.mode, prompt=self._prompt, holding=self._holding, replans=self._plans_made,
                 last_replan_s=lat[-1] if lat else float("nan"),
                 median_replan_s=float(np.median(lat)) if lat else float("nan"), steps=self._steps,
-                plan_start_s=self._active.start_s if self._active else float("nan"),
                 errors=self._errors, last_error=self._last_error, prompt_to_motion_s=self._prompt_to_motion_s)
 
     def wait_for_plan(self, after_index: int, timeout_s: float = 30.0) -> MotionPlan | None:
@@ -570,14 +558,12 @@ class StreamingEngine:
                 request = self._request()
             try:
                 plan = self._replan(request)
-            except (GenerateError, StreamError) as error:
-                self._report(f"re-plan failed, the previous plan goes on: {error}")
-                with self._lock:
-                    self._next_replan_s = self._now_s + self.config.replan_every_s
-                continue
             except Exception as error:  # the planner must outlive any one bad re-plan
-                log.exception("re-plan crashed")
-                self._report(f"re-plan crashed, the previous plan goes on: {type(error).__name__}: {error}")
+                if isinstance(error, (GenerateError, StreamError)):
+                    self._report(f"re-plan failed, the previous plan goes on: {error}")
+                else:
+                    log.exception("re-plan crashed")
+                    self._report(f"re-plan crashed, the previous plan goes on: {type(error).__name__}: {error}")
                 with self._lock:
                     self._next_replan_s = self._now_s + self.config.replan_every_s
                 continue

@@ -29,19 +29,14 @@ from typing import Callable
 import numpy as np
 
 from engine import rotations as rot
-from engine.errors import EgoPriMoError
 from robot.control import FallEvent, WholeBodyController, blend_rotation
-from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, yaw_of
+from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, check_joints, yaw_of
 from robot.sim import SimulatedG1
 
 log = logging.getLogger(__name__)
 
 REFERENCE_FPS = 30.0
 SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
-
-
-class LiveReferenceError(EgoPriMoError, ValueError):
-    """The streamed reference could not be used (non-finite joints, a failed retarget)."""
 
 
 @dataclass(frozen=True)
@@ -75,7 +70,7 @@ class LiveTracker:
         self.fall_events: list[FallEvent] = []
         self.reference_errors = 0
         self.walking_reference = False
-        self._frames: dict[int, tuple[np.ndarray, np.ndarray, float, np.ndarray]] = {}
+        self._frames: dict[int, tuple[np.ndarray, float, np.ndarray]] = {}  # frame -> (q, CoM z, R_torso)
         self._started_s = 0.0
         self._feet0_xy: np.ndarray | None = None
 
@@ -98,7 +93,7 @@ class LiveTracker:
         self._yaw_sim0 = yaw_of(self.controller.robot.get_T_world_frame("pelvis")[:3, :3])
         k = self._frame_at(self.clock_s)
         self._feet0_xy = None
-        joints0 = self._planted(self._checked(joints_at(k / REFERENCE_FPS)))
+        joints0 = self._planted(check_joints(joints_at(k / REFERENCE_FPS)[None])[0])
         self.retargeter.reset(joints0)
         robot = self.retargeter.robot
         self._yaw_ref0 = yaw_of(robot.get_T_world_frame("pelvis")[:3, :3])
@@ -116,15 +111,15 @@ class LiveTracker:
             if kk not in self._frames:
                 try:
                     self._retarget(kk, joints_at)
-                except (LiveReferenceError, RetargetInputError, RetargetSolveError) as err:
+                except (RetargetInputError, RetargetSolveError) as err:
                     # keep the last good frame: the motors never see a bad reference
                     error = str(err)
                     self.reference_errors += 1
                     self._frames[kk] = self._frames[max(self._frames)]
         for old in [f for f in self._frames if f < k - 1]:
             del self._frames[old]
-        q0, _, com0_z, R0 = self._frames[k]
-        q1, _, com1_z, _ = self._frames[k + 1]
+        q0, com0_z, R0 = self._frames[k]
+        q1, com1_z, _ = self._frames[k + 1]
         a = float(np.clip(t * REFERENCE_FPS - k, 0.0, 1.0))
         q_ref = (1 - a) * q0 + a * q1
         qd_ref = (q1 - q0) * REFERENCE_FPS
@@ -153,17 +148,8 @@ class LiveTracker:
     def _frame_at(t_s: float) -> int:
         return int(math.floor(t_s * REFERENCE_FPS + 1e-6))
 
-    @staticmethod
-    def _checked(joints: np.ndarray) -> np.ndarray:
-        joints = np.asarray(joints, float)
-        if joints.shape != (24, 3) or not np.isfinite(joints).all():
-            raise LiveReferenceError(f"the reference gave joints of shape {joints.shape} "
-                                     f"({'finite' if np.isfinite(joints).all() else 'non-finite'}); "
-                                     "need (24, 3) finite SMPL joints in m")
-        return joints
-
     def _retarget(self, k: int, joints_at: Callable[[float], np.ndarray]) -> None:
-        joints = self._planted(self._checked(joints_at(k / REFERENCE_FPS)))
+        joints = self._planted(check_joints(joints_at(k / REFERENCE_FPS)[None], k)[0])
         self.retargeter.step(joints, (True, True))
         self._frames[k] = self._read_retargeter()
 
@@ -181,11 +167,10 @@ class LiveTracker:
         out[:, :2] -= drift
         return out
 
-    def _read_retargeter(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-        """(q (29,), pelvis (3,), CoM height m, torso orientation in the sim's heading)."""
+    def _read_retargeter(self) -> tuple[np.ndarray, float, np.ndarray]:
+        """(q (29,), CoM height m, torso orientation in the sim's heading)."""
         frame = self.retargeter.current_frame()
         robot = self.retargeter.robot
         R_align = rot.rotation_about_z(self._yaw_sim0 - self._yaw_ref0)
         R_torso = R_align @ robot.get_T_world_frame("torso_link")[:3, :3]
-        return (np.asarray(frame.joint_pos, float).copy(), np.asarray(frame.root_pos, float).copy(),
-                float(robot.com_world()[2]), R_torso)
+        return np.asarray(frame.joint_pos, float).copy(), float(robot.com_world()[2]), R_torso

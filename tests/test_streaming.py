@@ -38,6 +38,14 @@ def _run_clock(engine, t0_s, t1_s, step_s=1 / 30, wait_plans=True):
     return np.array(joints)
 
 
+def _prompt_and_wait(engine, text, t_s):
+    """Send a prompt at clock t_s; (the prompt as the engine took it, the next plan)."""
+    before = engine.status().replans
+    cleaned = engine.prompt(text)
+    engine.advance(t_s)
+    return cleaned, engine.wait_for_plan(before, timeout_s=30)
+
+
 def test_check_prompt_messages():
     assert check_prompt("  wave   your right hand ", 100) == "wave your right hand"
     with pytest.raises(PromptError, match="empty prompt"):
@@ -65,10 +73,8 @@ def test_a_prompt_changes_the_motion_within_one_replan(text_encoder):
         _run_clock(engine, 0.0, 1.0)
         standing = engine.joints_at(1.0)
         assert standing[WRIST_R, 2] < standing[SHOULDER_R, 2]
-        before = engine.status().replans
-        assert engine.prompt("raise both hands") == "raise both hands"
-        engine.advance(1.0)
-        plan = engine.wait_for_plan(before, timeout_s=30)
+        cleaned, plan = _prompt_and_wait(engine, "raise both hands", 1.0)
+        assert cleaned == "raise both hands"
         assert plan.prompt == "raise both hands" and plan.task == "gen"  # the very next plan answers it
         assert engine.status().prompt_to_motion_s > 0
         joints = _run_clock(engine, 1.0, 4.0)
@@ -82,9 +88,7 @@ def test_replans_continue_without_jumps(text_encoder):
     engine = _engine(text_encoder)
     try:
         engine.start(0.0)
-        engine.prompt("walk forward")
-        engine.advance(0.0)
-        engine.wait_for_plan(1, timeout_s=30)
+        _prompt_and_wait(engine, "walk forward", 0.0)
         joints = _run_clock(engine, 0.0, 6.0)
         status = engine.status()
         assert status.replans >= 6  # the walk's generation, then forecasts every 0.5 s
@@ -104,10 +108,7 @@ def test_hold_keeps_the_pose_until_the_next_prompt(text_encoder):
         held = _run_clock(engine, 1.5, 3.5, wait_plans=False)
         assert engine.status().holding
         assert np.abs(held[-1] - held[int(0.5 * 30)]).max() < 1e-9  # after the blend: not a joint moves
-        before = engine.status().replans
-        engine.prompt("squat down")
-        engine.advance(3.5)
-        assert engine.wait_for_plan(before, timeout_s=30).prompt == "squat down"
+        assert _prompt_and_wait(engine, "squat down", 3.5)[1].prompt == "squat down"
         assert not engine.status().holding
     finally:
         engine.close()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -19,8 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from engine.checkpoint import LoadedCheckpoint
 from engine.errors import EgoPriMoError
+from engine.model_process import PlanningModel
 from engine.streaming import MODES, StreamConfig, StreamError, StreamingEngine
 from robot.live import LiveTracker
 from robot.sim import SimulatedG1
@@ -65,16 +66,19 @@ class LiveSession:
     """sim + tracker + engine, steered by `handle(line)`. `start()` makes the first plan
     (one model call) and starts the control loop; `close()` stops everything."""
 
-    def __init__(self, checkpoint: LoadedCheckpoint, config: SessionConfig = SessionConfig(),
+    def __init__(self, model: PlanningModel, config: SessionConfig = SessionConfig(),
                  mode: str = "generate", source: str = "sim", say: Callable[[str], None] | None = None):
         if mode not in MODES:
             raise CommandError(f"unknown mode {mode!r}; the modes are {', '.join(MODES)}")
         self.config = config
         self.source = source
         self.say = say or (lambda text: log.info(text))
+        # CPU rendering (Mesa llvmpipe) spreads each head-camera frame over every core, under
+        # the model's; one render thread keeps it on the control loop's core (an explicit setting wins)
+        os.environ.setdefault("LP_NUM_THREADS", "1")
         self.sim = SimulatedG1(realtime=config.realtime)
         self.tracker = LiveTracker(self.sim)
-        self.engine = StreamingEngine(checkpoint, config.stream, mode=mode)
+        self.engine = StreamingEngine(model, config.stream, mode=mode)  # owns the model from here
         self.engine.error_listeners.append(lambda message: self.say(f"engine: {message}"))
         self.recorder = None
         self._stop = threading.Event()

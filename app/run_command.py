@@ -65,7 +65,8 @@ def parse_script(path: Path) -> list[ScriptLine]:
 def run_command(headless: bool, source: str, mode: str, script: Path | None, duration: float | None,
                 record: Path | None, checkpoint: Path | None, steps: int | None = None) -> int:
     from app.live_session import LiveSession, SessionConfig
-    from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
+    from engine.checkpoint import shipped_checkpoint_dir
+    from engine.model_process import ModelProcess
 
     if source != "sim":
         raise EgoPriMoError(f"--source {source}: only the simulated robot's head camera (sim) is built so far; "
@@ -76,8 +77,8 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     if not headless:
         print("egoprimo: the browser view is not built yet (issue 9); running without it", file=sys.stderr)
     ckpt_dir = checkpoint or shipped_checkpoint_dir()
-    print(f"loading {ckpt_dir} ...", flush=True)
-    session = LiveSession(load_checkpoint(ckpt_dir), SessionConfig(), mode=mode, source=source,
+    print(f"loading {ckpt_dir} in the model's process ...", flush=True)
+    session = LiveSession(ModelProcess(ckpt_dir), SessionConfig(), mode=mode, source=source,
                           say=lambda text: print(f"[{session.clock_s:6.2f} s] {text}", flush=True))
     if steps is not None:
         session.engine.set_steps(steps)

@@ -1,7 +1,7 @@
 """Benchmark the live session on this machine: everything running (sim + QP at 250 Hz,
 head camera at 10 fps, the planner and the ego encoder), scripted prompts every few
 seconds. Reports medians over the run: prompt-to-motion latency, re-plan latency,
-real-time factor, and resident memory growth.
+real-time factor, and resident memory growth (this process and the model's).
 
     python bench/live_session.py --duration 60          # the issue asks for 600 s
 """
@@ -20,9 +20,18 @@ PROMPTS = ["wave your right hand", "raise both hands", "squat down", "punch with
            "clap your hands", "stand still"]
 
 
-def rss_mb() -> float:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+def rss_mb(pid: int | str = "self") -> float:
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+    except OSError:
+        return 0.0
+
+
+def total_rss_mb(session) -> float:
+    """This process and the model's (the live app's two processes)."""
+    child = getattr(session.engine.model, "pid", None)
+    return rss_mb() + (rss_mb(child) if child else 0.0)
 
 
 def main() -> None:
@@ -33,14 +42,15 @@ def main() -> None:
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     from app.live_session import LiveSession, SessionConfig
-    from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
+    from engine.checkpoint import shipped_checkpoint_dir
+    from engine.model_process import ModelProcess
 
-    session = LiveSession(load_checkpoint(shipped_checkpoint_dir()), SessionConfig(), say=lambda text: None)
+    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), say=lambda text: None)
     session.start()
     prompt_latency, rtf, memory = [], [], []
     try:
         session.wait_until(2.0)
-        rss0 = rss_mb()
+        rss0 = total_rss_mb(session)
         next_prompt, k, next_sample = 2.0, 0, 3.0
         while session.clock_s < args.duration and session.running:
             if session.clock_s >= next_prompt:
@@ -55,7 +65,7 @@ def main() -> None:
                     prompt_latency.append(session.engine.status().prompt_to_motion_s)
             if session.clock_s >= next_sample:
                 rtf.append(session.real_time_factor())
-                memory.append(rss_mb() - rss0)
+                memory.append(total_rss_mb(session) - rss0)
                 next_sample += 1.0
             time.sleep(0.01)
         replan_median_s = session.engine.status().median_replan_s

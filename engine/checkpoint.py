@@ -161,16 +161,22 @@ def read_fitting_weights(weights_path: Path, model: nn.Module, error: type, *, f
     return weights
 
 
+def read_model_config(directory: str | os.PathLike[str], config: dict | None = None) -> ModelConfig:
+    """The model's config of a checkpoint folder, without loading its weights."""
+    directory = Path(directory)
+    config = read_checkpoint_config(directory) if config is None else config
+    config_class = getattr(MODEL_CLASSES[config["model_class"]], "config_class", ModelConfig)
+    try:
+        return config_class.from_dict(config["model_config"])
+    except (ModelConfigError, TypeError) as exc:
+        raise CheckpointError(directory / CONFIG_NAME, "model_config", str(exc)) from None
+
+
 def load_checkpoint(directory: str | os.PathLike[str], device: str | torch.device = "cpu") -> LoadedCheckpoint:
     """Rebuild the model of a checkpoint folder with its weights (strict) and its normaliser."""
     directory = Path(directory)
     config = read_checkpoint_config(directory)
-    config_path = directory / CONFIG_NAME
-    config_class = getattr(MODEL_CLASSES[config["model_class"]], "config_class", ModelConfig)
-    try:
-        model_config = config_class.from_dict(config["model_config"])
-    except (ModelConfigError, TypeError) as exc:
-        raise CheckpointError(config_path, "model_config", str(exc)) from None
+    model_config = read_model_config(directory, config)
 
     model = MODEL_CLASSES[config["model_class"]](model_config)
     weights = read_fitting_weights(directory / WEIGHTS_NAME, model, CheckpointError, folder="the checkpoint",

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
@@ -82,6 +83,10 @@ class NonFiniteOutputError(GenerateError):
     """The model produced NaN or infinite motion; nothing is written."""
 
 
+class GenerationCancelled(EgoPriMoError):
+    """`cancelled()` turned True while sampling: the caller no longer wants this motion."""
+
+
 def generate_motion(
     checkpoint: LoadedCheckpoint,
     prompt: str | None,
@@ -95,6 +100,7 @@ def generate_motion(
     text_encoder=None,
     image_encoder=None,
     timings: dict | None = None,
+    cancelled: Callable[[], bool] | None = None,
 ) -> Clip:
     """Sample one motion of `duration_s` seconds (30 fps) for `task`; returns a canonical Clip.
 
@@ -104,7 +110,9 @@ def generate_motion(
     for what each task needs). guidance: CFG scale on text and
     ego (1 = conditional model only). text_encoder / image_encoder: built on demand
     (all-MiniLM-L6-v2, EfficientNet-Lite0) unless given. timings: if a dict, filled
-    with "conditions_s" and "sampling_s" (seconds)."""
+    with "conditions_s" and "sampling_s" (seconds). cancelled: asked before every model
+    call; True stops the sampling with GenerationCancelled (the streaming engine drops a
+    re-plan that a new prompt made stale)."""
     config = checkpoint.model_config
     objective = getattr(type(checkpoint.model), "objective", "flow_matching")
     sampler = DEFAULT_SAMPLER[objective] if sampler is None else sampler
@@ -146,23 +154,29 @@ def generate_motion(
     spec = SampleSpec(0, 0, task, 0 if record.text_ids else None, show_ego=True)
     device = next(checkpoint.model.parameters()).device
     batch = data.collate([spec], checkpoint.normalizer, config).to(device)
-    cond = batch.cond
+    cond = batch.cond.without_padded_tail()  # (1, n', ...): only the frames asked for are computed
+    x1 = batch.x1[:, :cond.padding_mask.shape[1]]
     uncond = cond.replace(text_visible=torch.zeros_like(cond.text_visible),
                           image_visible=torch.zeros_like(cond.image_visible))
     conditions_s = time.perf_counter() - started
 
     # flow from noise (tau = 0) to motion (tau = 1), or DDPM's reverse chain
     generator = torch.Generator().manual_seed(int(seed))
-    x0 = torch.randn(batch.x1.shape, generator=generator).to(device)
+    x0 = torch.randn(batch.x1.shape, generator=generator)[:, :x1.shape[1]].to(device)  # the same noise as untrimmed
     model = checkpoint.model
     started = time.perf_counter()
     with torch.no_grad():
+        def network(x, tau, conditions):
+            if cancelled is not None and cancelled():
+                raise GenerationCancelled("generation cancelled by its caller")
+            return model(x, tau, conditions)
+
         if objective == "ddpm_x0":
-            x = DDPM_SAMPLERS[sampler](lambda x, t: model(x, t, cond), x0, steps, cond.motion_visible, batch.x1,
+            x = DDPM_SAMPLERS[sampler](lambda x, t: network(x, t, cond), x0, steps, cond.motion_visible, x1,
                                        generator)
         else:
-            velocity = guided_velocity(lambda x, tau, c: model(x, tau, c), cond, uncond, float(guidance))
-            x = SAMPLERS[sampler](velocity, x0, steps, cond.motion_visible, batch.x1)
+            velocity = guided_velocity(network, cond, uncond, float(guidance))
+            x = SAMPLERS[sampler](velocity, x0, steps, cond.motion_visible, x1)
     sampling_s = time.perf_counter() - started
     if timings is not None:
         timings.update(conditions_s=conditions_s, sampling_s=sampling_s)

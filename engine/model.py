@@ -157,6 +157,9 @@ PRESETS: dict[str, ModelConfig] = {
 # ----------------------------------------------------------------------------- conditions
 
 
+_PER_FRAME_FIELDS = ("padding_mask", "motion_visible", "motion_values", "head_cue", "head_visible")  # (B, T, ...)
+
+
 @dataclass(frozen=True)
 class Conditions:
     """Everything the velocity field is conditioned on (y of eq. 1), batched.
@@ -215,6 +218,15 @@ class Conditions:
     def replace(self, **changes) -> Conditions:
         """A copy with some fields changed."""
         return dataclass_replace(self, **changes)
+
+    def without_padded_tail(self) -> Conditions:
+        """The same conditions cut after the last frame that is real in any sample: (B, T' <= T).
+        Exact, not an approximation: padded frames are never attended (key_mask), and RoPE
+        positions count from the first frame, so the real frames' velocities do not change;
+        a short window then costs what its length costs (sampling a 4 s answer, not 8 s)."""
+        real = self.padding_mask.any(dim=0).nonzero()
+        T = int(real.max()) + 1 if len(real) else self.padding_mask.shape[1]
+        return self.replace(**{name: getattr(self, name)[:, :T] for name in _PER_FRAME_FIELDS})
 
     @staticmethod
     def cat(parts: list[Conditions]) -> Conditions:

@@ -1,7 +1,7 @@
 """The streaming engine: a rolling egocentric buffer and a planner that keeps a motion plan
 ahead of the clock, re-planning incrementally.
 
-    engine = StreamingEngine(load_checkpoint(shipped_checkpoint_dir()))
+    engine = StreamingEngine(ModelProcess(shipped_checkpoint_dir()))   # or InProcessModel(load_checkpoint(...))
     engine.start(now_s=0.0)             # the first plan: generation from the idle prompt
     engine.prompt("wave your right hand")   # re-plans at once
     every control tick:  engine.advance(t_s); joints = engine.joints_at(t_s)   # (24, 3) SMPL joints, world
@@ -19,17 +19,21 @@ that a window's caption describes its visible past too, measured in the tests.) 
 later re-plan, every `replan_every_s` once the generated motion has run for the 2 s a
 forecast shows (an earlier forecast would see mostly the motion before the prompt and
 continue that), is the forecasting task: the last 2 s of executed motion are visible and
-held, with the ego frames of those 2 s, and the next 6 s are generated under the same
+held, with the ego frames of those 2 s, and what follows is generated under the same
 prompt, so motion continues without a jump; the joints blend from the old plan to the
-new over `blend_s` to hide what the model's latency let drift. In `mimic` mode each re-plan first reconstructs the
-wearer's body over the buffered head poses and ego frames, then forecasts from the last
+new over `blend_s` to hide what the model's latency let drift. In `mimic` mode each
+re-plan first reconstructs the wearer's body over the buffered head poses and ego frames, then forecasts from the last
 2 s of that reconstruction: the plan is ahead of the stream by the forecast, which hides
 the pipeline's latency.
 
-Planning runs on its own thread (`torch` releases the GIL while it computes), so the
-control loop only reads the active plan. Egocentric frames are encoded once, when pushed,
-on the buffer's own thread. Everything the engine does is reported to subscribers
-(`on_plan`, `on_error`), which the recorder, the Zenoh bridge and the view use.
+The model (engine.model_process) runs in a process of its own in the live app, so the
+control loop's Python and the model's never wait for one interpreter lock; the planner
+thread here only builds requests and waits on the model. Egocentric frames are encoded
+once, when pushed, by the same model, from the buffer's own thread. The generation that
+answers a prompt covers `answer_s` (4 s) and each forecast `forecast_window_s` (6 s):
+the model computes only the frames asked for, so a shorter window is a faster answer.
+Everything the engine does is reported to subscribers (`plan_listeners`,
+`error_listeners`), which the recorder, the Zenoh bridge and the view use.
 """
 
 from __future__ import annotations
@@ -49,10 +53,10 @@ import numpy as np
 import torch
 
 from engine import skeleton as sk
-from engine.checkpoint import LoadedCheckpoint
 from engine.data.clip import Clip
 from engine.errors import EgoPriMoError
-from engine.generate import INTERACTIVE_SAMPLER, GenerateError, SamplerSetting, generate_motion
+from engine.generate import INTERACTIVE_SAMPLER, GenerateError, GenerationCancelled, SamplerSetting
+from engine.model_process import PlanningModel
 from engine.tasks import MOTION_FPS, forecast_frames
 
 log = logging.getLogger(__name__)
@@ -76,6 +80,8 @@ class StreamConfig:
     blend_s: float = 0.25  # cross-fade from the old plan to the new (re-plans under the same prompt)
     prompt_blend_s: float = 0.6  # cross-fade into the generation that answers a new prompt
     buffer_s: float = 8.0  # egocentric frames, head poses and executed motion kept
+    answer_s: float = 3.0  # the generation answering a prompt covers this much (the first forecast comes 2 s in)
+    forecast_window_s: float = 6.0  # each forecast: the 2 s of executed past shown + 4 s ahead
     idle_prompt: str = "stand still"  # what the body does before the first prompt and after /reset
     max_prompt_chars: int = 300
     sampler: SamplerSetting = INTERACTIVE_SAMPLER["forecast"]
@@ -84,7 +90,7 @@ class StreamConfig:
     torch_threads: int | None = 1  # the model gets about one core; None leaves torch's setting
 
     def __post_init__(self):
-        for name in ("replan_every_s", "buffer_s"):
+        for name in ("replan_every_s", "buffer_s", "answer_s"):
             if not getattr(self, name) > 0:
                 raise StreamError(f"StreamConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("blend_s", "prompt_blend_s"):
@@ -92,6 +98,10 @@ class StreamConfig:
                 raise StreamError(f"StreamConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.buffer_s < forecast_frames(240) / MOTION_FPS:
             raise StreamError(f"StreamConfig.buffer_s must hold the forecast's 2 s of past, got {self.buffer_s}")
+        shown_s = forecast_frames(240) / MOTION_FPS
+        if self.forecast_window_s < shown_s + 2 * self.replan_every_s:
+            raise StreamError(f"StreamConfig.forecast_window_s must cover the {shown_s:g} s shown and two re-plan "
+                              f"intervals ahead, got {self.forecast_window_s}")
         if self.max_prompt_chars < 1:
             raise StreamError(f"StreamConfig.max_prompt_chars must be >= 1, got {self.max_prompt_chars}")
 
@@ -171,14 +181,14 @@ class EgoBuffer:
     """The last `span_s` seconds of egocentric frames, as encoder features (each frame
     encoded once, on the buffer's thread, in the order pushed), and of head poses.
 
-    push_frame(t_s, image) takes (H, W, 3) uint8 RGB; push_head(t_s, pose7) a camera
+    push_frame(t_s, image) takes (H, W, 3) uint8 RGB (`encode` turns it into features);
+    push_head(t_s, pose7) a camera
     position (m) + quat wxyz, OpenCV axes. Frames arriving faster than the encoder keeps up
     with are dropped (oldest first) beyond `max_pending`; `dropped` counts them."""
 
-    def __init__(self, span_s: float, image_encoder_factory: Callable[[], object], max_pending: int = 8):
+    def __init__(self, span_s: float, encode: Callable[[np.ndarray], np.ndarray], max_pending: int = 8):
         self.span_s = float(span_s)
-        self._factory = image_encoder_factory
-        self._encoder = None
+        self._encode = encode  # (H, W, 3) uint8 RGB -> (1280,) features
         self._lock = threading.Lock()
         self._frames: collections.deque[tuple[float, np.ndarray]] = collections.deque()
         self._heads: collections.deque[tuple[float, np.ndarray]] = collections.deque()
@@ -270,10 +280,8 @@ class EgoBuffer:
                 if item is None or self._closed:
                     return
                 t_s, image = item
-                if self._encoder is None:
-                    self._encoder = self._factory()
                 started = time.perf_counter()
-                pooled = self._encoder.encode(image[None]).pooled[0]
+                pooled = self._encode(image)
                 self.encode_times_s.append(time.perf_counter() - started)
                 self.encoded += 1
                 self.push_features(t_s, pooled)
@@ -296,6 +304,7 @@ class EngineStatus:
     median_replan_s: float  # over the last 50
     steps: int
     errors: int
+    cancelled: int  # re-plans dropped in flight because a prompt, /stop or /reset made them stale
     last_error: str
     prompt_to_motion_s: float  # wall-clock seconds from the last prompt to the plan answering it
 
@@ -308,28 +317,17 @@ class StreamingEngine:
     the control loop calls `advance` and `joints_at`; the REPL, the Zenoh bridge and the
     view call `prompt`, `hold`, `reset`, `set_mode`, `set_steps` and `status`."""
 
-    def __init__(self, checkpoint: LoadedCheckpoint, config: StreamConfig = StreamConfig(),
-                 text_encoder=None, image_encoder=None, mode: str = "generate"):
+    def __init__(self, model: PlanningModel, config: StreamConfig = StreamConfig(), mode: str = "generate"):
         if mode not in MODES:
             raise StreamError(f"unknown mode {mode!r}; the modes are {list(MODES)}")
-        self.checkpoint = checkpoint
+        max_s = model.model_config.t_max / MOTION_FPS
+        for name in ("answer_s", "forecast_window_s"):
+            if getattr(config, name) > max_s + 1e-9:
+                raise StreamError(f"StreamConfig.{name} is {getattr(config, name)} s; the model's window is {max_s:g} s")
+        self.model = model  # the engine owns it: close() closes it
         self.config = config
         self.mode = mode
-        if text_encoder is None:
-            from engine.encoders import TextEncoder
-
-            text_encoder = TextEncoder()
-        self._text_encoder = text_encoder
-        self._image_encoder = image_encoder
-
-        def image_factory():
-            if self._image_encoder is None:
-                from engine.encoders import ImageEncoder
-
-                self._image_encoder = ImageEncoder()
-            return self._image_encoder
-
-        self.ego = EgoBuffer(config.buffer_s, image_factory)
+        self.ego = EgoBuffer(config.buffer_s, model.encode_image)
         self._lock = threading.RLock()
         self._wake = threading.Condition(self._lock)
         self._prompt = config.idle_prompt
@@ -348,6 +346,7 @@ class StreamingEngine:
         self._executed: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque()
         self._latencies: collections.deque[float] = collections.deque(maxlen=50)
         self._errors = 0
+        self._cancelled = 0
         self._last_error = ""
         self._closed = False
         self._thread: threading.Thread | None = None
@@ -375,6 +374,7 @@ class StreamingEngine:
         if self._thread is not None:
             self._thread.join(timeout=30.0)
         self.ego.close()
+        self.model.close()
 
     # -- the control loop's side
     def advance(self, t_s: float) -> None:
@@ -433,10 +433,12 @@ class StreamingEngine:
             self._fresh_prompt = True
             self._prompt_wall_s = time.perf_counter()
             self._wake.notify_all()
+        self.model.cancel()  # a re-plan in flight is for the old prompt: the answer need not wait for it
         return cleaned
 
     def hold(self) -> None:
         """Hold the current pose (no re-plans) until the next prompt."""
+        self.model.cancel()
         with self._lock:
             self._holding = True
             if self._executed:
@@ -451,6 +453,7 @@ class StreamingEngine:
     def reset(self, now_s: float) -> MotionPlan:
         """Forget the past (buffer, executed motion), back to the idle prompt from a fresh
         first plan at the origin (after the simulation resets)."""
+        self.model.cancel()
         with self._lock:
             self._prompt = self.config.idle_prompt
             self._holding = False
@@ -469,6 +472,7 @@ class StreamingEngine:
             self.mode = mode
             self._replan_now = True
             self._wake.notify_all()
+        self.model.cancel()
 
     def set_steps(self, steps: object) -> int:
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 1 <= int(steps) <= 100:
@@ -484,7 +488,8 @@ class StreamingEngine:
                 mode=self.mode, prompt=self._prompt, holding=self._holding, replans=self._plans_made,
                 last_replan_s=lat[-1] if lat else float("nan"),
                 median_replan_s=float(np.median(lat)) if lat else float("nan"), steps=self._steps,
-                errors=self._errors, last_error=self._last_error, prompt_to_motion_s=self._prompt_to_motion_s)
+                errors=self._errors, cancelled=self._cancelled, last_error=self._last_error,
+                prompt_to_motion_s=self._prompt_to_motion_s)
 
     def wait_for_plan(self, after_index: int, timeout_s: float = 30.0) -> MotionPlan | None:
         """Block until a plan with index > after_index is active (tests, scripted runs)."""
@@ -501,9 +506,8 @@ class StreamingEngine:
     def _first_plan(self, now_s: float) -> MotionPlan:
         setting = self.config.sampler
         started = time.perf_counter()
-        clip = generate_motion(self.checkpoint, self._prompt, None, task="gen", steps=self._steps,
-                               sampler=setting.sampler, seed=self.config.seed, guidance=setting.guidance,
-                               text_encoder=self._text_encoder, image_encoder=self._image_encoder)
+        clip = self.model.generate(self._prompt, None, task="gen", steps=self._steps, sampler=setting.sampler,
+                                   seed=self.config.seed, guidance=setting.guidance, duration_s=self.config.answer_s)
         with self._lock:
             self._plans_made += 1
             index = self._plans_made
@@ -521,7 +525,7 @@ class StreamingEngine:
             self._switch_s = self._now_s
             wait_s = self.config.replan_every_s
             if plan.task == "gen":  # forecast only once the past it shows is this plan's motion
-                wait_s = max(wait_s, forecast_frames(self.checkpoint.model_config.t_max) / MOTION_FPS)
+                wait_s = max(wait_s, forecast_frames(self.model.model_config.t_max) / MOTION_FPS)
             self._next_replan_s = self._now_s + wait_s
             if plan.task not in ("hold",):
                 self._latencies.append(plan.latency_s)
@@ -558,6 +562,13 @@ class StreamingEngine:
                 request = self._request()
             try:
                 plan = self._replan(request)
+            except GenerationCancelled:  # a newer request made it stale; if it was not, ask again
+                with self._lock:
+                    self._cancelled += 1
+                    if not self._holding and request["prompt"] == self._prompt and request["mode"] == self.mode:
+                        self._replan_now = True
+                        self._fresh_prompt |= request["fresh"]
+                continue
             except Exception as error:  # the planner must outlive any one bad re-plan
                 if isinstance(error, (GenerateError, StreamError)):
                     self._report(f"re-plan failed, the previous plan goes on: {error}")
@@ -574,7 +585,7 @@ class StreamingEngine:
 
     def _request(self) -> dict:
         """A snapshot of what the next plan is made from (under the lock)."""
-        past = forecast_frames(self.checkpoint.model_config.t_max)
+        past = forecast_frames(self.model.model_config.t_max)
         frames = list(self._executed)[-past:]
         self._plans_made += 1
         fresh, self._fresh_prompt = self._fresh_prompt, False
@@ -587,18 +598,18 @@ class StreamingEngine:
         seed = self.config.seed + request["index"]
         if request["mode"] == "generate" and request["fresh"]:
             anchor, start_s = self._anchor_clip(request)
-            clip = generate_motion(self.checkpoint, request["prompt"], anchor, task="gen", steps=request["steps"],
-                                   sampler=setting.sampler, seed=seed, guidance=setting.guidance,
-                                   text_encoder=self._text_encoder, image_encoder=self._image_encoder)
+            clip = self.model.generate(request["prompt"], anchor, task="gen", steps=request["steps"],
+                                       sampler=setting.sampler, seed=seed, guidance=setting.guidance,
+                                       duration_s=self.config.answer_s)
             return plan_from_clip(clip, start_s, request["prompt"], "gen", request["index"],
                                   time.perf_counter() - started, request["now_s"], self.config.prompt_blend_s)
         if request["mode"] == "mimic":
             past_clip, start_s = self._mimic_past(request)
         else:
             past_clip, start_s = self._executed_past(request)
-        clip = generate_motion(self.checkpoint, request["prompt"], past_clip, task="forecast",
-                               steps=request["steps"], sampler=setting.sampler, seed=seed, guidance=setting.guidance,
-                               text_encoder=self._text_encoder, image_encoder=self._image_encoder)
+        clip = self.model.generate(request["prompt"], past_clip, task="forecast", steps=request["steps"],
+                                   sampler=setting.sampler, seed=seed, guidance=setting.guidance,
+                                   duration_s=self.config.forecast_window_s)
         task = "mimic" if request["mode"] == "mimic" else "forecast"
         return plan_from_clip(clip, start_s, request["prompt"], task, request["index"],
                               time.perf_counter() - started, request["now_s"], self.config.blend_s)
@@ -644,7 +655,7 @@ class StreamingEngine:
         """Mimic: reconstruct the wearer over the buffered head poses and ego frames (up to
         8 s), then hand the forecast its last 2 s."""
         past, now_s = request["past"], request["now_s"]
-        t_max = self.checkpoint.model_config.t_max
+        t_max = self.model.model_config.t_max
         span = int(min(t_max, math.floor(self.config.buffer_s * MOTION_FPS)))
         k_end = int(math.floor(now_s * MOTION_FPS + 1e-6))
         frame_times = (np.arange(k_end - span + 1, k_end + 1)) / MOTION_FPS
@@ -663,10 +674,9 @@ class StreamingEngine:
                     head_pose=heads.astype(np.float32), ego_times_s=(times - start_s).astype(np.float32),
                     ego_features=feats)
         setting = self.config.recon_sampler
-        recon = generate_motion(self.checkpoint, None, clip, task="recon", steps=setting.steps,
-                                sampler=setting.sampler, seed=self.config.seed + request["index"],
-                                guidance=setting.guidance, duration_s=n / MOTION_FPS,
-                                text_encoder=self._text_encoder, image_encoder=self._image_encoder)
+        recon = self.model.generate(None, clip, task="recon", steps=setting.steps, sampler=setting.sampler,
+                                    seed=self.config.seed + request["index"], guidance=setting.guidance,
+                                    duration_s=n / MOTION_FPS)
         last = slice(n - past, n)
         past_start_s = float(frame_times[n - past])
         keep = times >= past_start_s - 1e-6

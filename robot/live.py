@@ -43,6 +43,7 @@ SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
 class LiveConfig:
     ramp_in_s: float = 0.5  # from the stand pose to the reference after a (re)start
     walk_warning_m: float = 0.25  # the reference's feet this far from where they started: it walks
+    max_joint_speed_rad_s: float = 4.0  # the reference the motors see moves no joint faster than this
 
 
 @dataclass
@@ -67,6 +68,7 @@ class LiveTracker:
         self.config = config
         self.clock_offset_s = 0.0
         self.falls = 0
+        self.speed_limited_ticks = 0  # ticks whose reference was slowed to max_joint_speed_rad_s
         self.fall_events: list[FallEvent] = []
         self.reference_errors = 0
         self.walking_reference = False
@@ -100,6 +102,7 @@ class LiveTracker:
         self._com_ref0 = np.asarray(robot.com_world(), float).copy()
         self._frames = {k: self._read_retargeter()}
         self._started_s = self.clock_s
+        self._q_last = self._q_stand.copy()
 
     def tick(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
         """One control tick: retarget what is due, set the controller's reference, step the
@@ -125,11 +128,13 @@ class LiveTracker:
         qd_ref = (q1 - q0) * REFERENCE_FPS
         alpha = min(1.0, (t - self._started_s) / self.config.ramp_in_s) if self.config.ramp_in_s > 0 else 1.0
         alpha = alpha * alpha * (3 - 2 * alpha)
-        q_target = (1 - alpha) * self._q_stand + alpha * q_ref
+        q_target = self._speed_limited((1 - alpha) * self._q_stand + alpha * q_ref)
         com_offset = np.array([0.0, 0.0, alpha * ((1 - a) * com0_z + a * com1_z - self._com_ref0[2])])
         R_torso = blend_rotation(self._R_torso_start, R0, alpha)
         state = self.sim.observe()
-        self.controller.set_reference(q_target, alpha * qd_ref, com_offset_m=com_offset, R_world_torso=R_torso)
+        v_max = self.config.max_joint_speed_rad_s
+        qd_target = np.clip(alpha * qd_ref, -v_max, v_max)
+        self.controller.set_reference(q_target, qd_target, com_offset_m=com_offset, R_world_torso=R_torso)
         tau = self.controller.step(state)
         report = TickReport(t, tau, q_target, reference_error=error)
         if self.controller.fall is not None:
@@ -144,6 +149,18 @@ class LiveTracker:
         return report
 
     # -- pieces
+    def _speed_limited(self, q_target: np.ndarray) -> np.ndarray:
+        """q_target moved toward from the last tick's target by at most max_joint_speed_rad_s:
+        a model's few-step samples can swing a hand at 5 m/s, faster than the robot can
+        follow without tipping over its planted feet; it follows late instead."""
+        max_step = self.config.max_joint_speed_rad_s * self.dt_s
+        step = q_target - self._q_last
+        if np.abs(step).max() > max_step:
+            self.speed_limited_ticks += 1
+            step = np.clip(step, -max_step, max_step)
+        self._q_last = self._q_last + step
+        return self._q_last
+
     @staticmethod
     def _frame_at(t_s: float) -> int:
         return int(math.floor(t_s * REFERENCE_FPS + 1e-6))

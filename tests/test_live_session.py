@@ -15,7 +15,8 @@ import pytest
 from app.live_session import LiveSession, SessionConfig
 from app.recording import SessionRecorder, read_recording, RecordingError
 from app.run_command import ScriptError, parse_script
-from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
+from engine.checkpoint import shipped_checkpoint_dir
+from engine.model_process import ModelProcess
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -32,7 +33,7 @@ def test_repl_prompts_move_the_robot_and_stop_holds(tmp_path):
     from app.repl import run_repl
 
     printed = []
-    session = LiveSession(load_checkpoint(shipped_checkpoint_dir()), SessionConfig(), say=printed.append)
+    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), say=printed.append)
     session.start()
     try:
         with create_pipe_input() as pipe:

@@ -163,6 +163,20 @@ def test_padded_frames_cannot_change_valid_outputs(setup):
     assert torch.equal(out[valid], reference[valid])
 
 
+@pytest.mark.parametrize("model_cls", [TripleStreamDiT, SingleStreamConcatDiT])
+def test_cutting_the_padded_tail_leaves_every_real_frame_as_it_was(setup, model_cls):
+    config, _, x, tau, cond, _ = setup
+    model = randomized(model_cls(config))
+    reference = run(model, x, tau, cond)
+    cut = cond.without_padded_tail()
+    T = int(cond.padding_mask.sum(dim=1).max())
+    assert cut.padding_mask.shape == (2, T) and cut.head_cue.shape == (2, T, config.head_cue_dim)
+    out = run(model, x[:, :T], tau, cut)
+    valid = cut.padding_mask
+    assert torch.allclose(out[valid], reference[:, :T][valid], atol=1e-5)
+    assert cut.image_pooled.shape == cond.image_pooled.shape  # image and text tokens are all kept
+
+
 def test_all_hidden_is_one_unconditional_model():
     """With every stream hidden, the conditions' values do not matter at all."""
     model = randomized(TripleStreamDiT(TINY))

@@ -1,6 +1,7 @@
 """engine/streaming.py on the shipped checkpoint: prompts, re-plans, continuity, hold, errors."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ import torch
 
 from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
 from engine.encoders import TextEncoder
+from engine.model_process import InProcessModel
 from engine.streaming import (EgoBuffer, PromptError, StreamConfig, StreamError, StreamingEngine,
                               check_prompt)
 
@@ -20,8 +22,8 @@ def text_encoder():
 
 
 def _engine(text_encoder, checkpoint=None, **config):
-    return StreamingEngine(checkpoint or load_checkpoint(shipped_checkpoint_dir()), StreamConfig(**config),
-                           text_encoder=text_encoder)
+    model = InProcessModel(checkpoint or load_checkpoint(shipped_checkpoint_dir()), text_encoder=text_encoder)
+    return StreamingEngine(model, StreamConfig(**config))
 
 
 def _run_clock(engine, t0_s, t1_s, step_s=1 / 30, wait_plans=True):
@@ -63,6 +65,8 @@ def test_config_is_checked():
         StreamConfig(replan_every_s=0)
     with pytest.raises(StreamError, match="buffer_s must hold"):
         StreamConfig(buffer_s=1.0)
+    with pytest.raises(StreamError, match="forecast_window_s must cover the 2 s shown"):
+        StreamConfig(forecast_window_s=2.5)
 
 
 def test_a_prompt_changes_the_motion_within_one_replan(text_encoder):
@@ -80,6 +84,23 @@ def test_a_prompt_changes_the_motion_within_one_replan(text_encoder):
         joints = _run_clock(engine, 1.0, 4.0)
         up = (joints[:, WRIST_R, 2] > joints[:, SHOULDER_R, 2]) & (joints[:, WRIST_L, 2] > joints[:, SHOULDER_L, 2])
         assert up.sum() >= 15, f"both wrists over the shoulders for only {up.sum()} of {len(up)} frames"
+    finally:
+        engine.close()
+
+
+def test_a_new_prompt_cancels_the_replan_it_makes_stale(text_encoder):
+    engine = _engine(text_encoder)
+    try:
+        engine.start(0.0)
+        _run_clock(engine, 0.0, 1.0)
+        engine.set_steps(80)  # a slow answer: seconds of sampling
+        engine.prompt("walk forward")
+        engine.advance(1.0)
+        time.sleep(1.0)
+        engine.set_steps(5)
+        _, plan = _prompt_and_wait(engine, "raise both hands", 1.0)
+        assert plan.prompt == "raise both hands" and plan.task == "gen"
+        assert engine.status().cancelled >= 1  # the walk's answer was dropped in flight, not finished
     finally:
         engine.close()
 
@@ -142,18 +163,13 @@ def test_non_finite_model_output_is_reported_and_the_plan_goes_on(text_encoder):
 
 def test_ego_buffer_encodes_each_frame_once_and_keeps_its_span():
     calls = []
+    model = InProcessModel(load_checkpoint(shipped_checkpoint_dir()))
 
-    class Counting:  # counts calls to the real encoder
-        def __init__(self):
-            from engine.encoders import ImageEncoder
+    def counting(image):  # counts calls to the real encoder
+        calls.append(1)
+        return model.encode_image(image)
 
-            self.inner = ImageEncoder()
-
-        def encode(self, frames):
-            calls.append(len(frames))
-            return self.inner.encode(frames)
-
-    buffer = EgoBuffer(2.0, Counting)
+    buffer = EgoBuffer(2.0, counting)
     try:
         rng = np.random.default_rng(0)
         for k in range(30):

@@ -1,0 +1,278 @@
+"""The model the streaming engine plans with: in this process, or in a process of its own.
+
+    model = ModelProcess(shipped_checkpoint_dir())    # the live app: the model gets its own core
+    model = InProcessModel(load_checkpoint(path))     # tests, notebooks: no second process
+    clip = model.generate("wave your right hand", None, task="gen", steps=5, seed=0, guidance=2.5)
+    features = model.encode_image(frame)              # (H, W, 3) uint8 RGB -> (1280,) EfficientNet-Lite0
+    model.cancel()      # every generate() asked for before now stops at its next model call
+    model.close()
+
+Both do the same thing, `engine.generate.generate_motion` and the egocentric image
+encoder, with the same arguments and results. `ModelProcess` runs them in a child
+process (spawned, one torch thread by default) and talks to it over a pipe: the control
+loop's Python (placo, MuJoCo, retargeting) and the model's then never wait for one
+interpreter lock, and the model has about one of the two cores to itself. Calls from
+several threads are served one at a time, in the order they arrive. A request the model
+refuses raises the same error here as in-process (GenerateError, StreamError, ...), one
+cancelled raises GenerationCancelled; a
+child that dies raises ModelProcessError naming its exit code, and the next call starts
+a fresh one.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from engine.checkpoint import read_model_config
+from engine.data.clip import Clip
+from engine.errors import EgoPriMoError
+
+log = logging.getLogger(__name__)
+
+READY_TIMEOUT_S = 180.0  # loading torch, the checkpoint and both encoders on a busy machine
+
+
+class ModelProcessError(EgoPriMoError, RuntimeError):
+    """The model's process could not start, or died (the message says how)."""
+
+
+class PlanningModel(Protocol):
+    """What the streaming engine needs of a model (both classes below are one)."""
+
+    model_config: object  # the checkpoint's ModelConfig (t_max, ...)
+
+    def generate(self, prompt: str | None, clip: Clip | None, **options) -> Clip: ...
+
+    def encode_image(self, image: np.ndarray) -> np.ndarray: ...
+
+    def cancel(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class InProcessModel:
+    """The model in this process. `checkpoint`: a LoadedCheckpoint; the encoders are made
+    on first use unless given (tests share one text encoder)."""
+
+    def __init__(self, checkpoint, text_encoder=None, image_encoder=None):
+        self.checkpoint = checkpoint
+        self.model_config = checkpoint.model_config
+        self._text_encoder = text_encoder
+        self._image_encoder = image_encoder
+        self._lock = threading.Lock()
+        self._calls = _CallNumbers()
+
+    def generate(self, prompt: str | None, clip: Clip | None, **options) -> Clip:
+        """engine.generate.generate_motion(checkpoint, prompt, clip, **options)."""
+        number = self._calls.next()
+        return self._generate(prompt, clip, lambda: self._calls.cancelled(number), options)
+
+    def _generate(self, prompt: str | None, clip: Clip | None, cancelled, options: dict) -> Clip:
+        from engine.generate import generate_motion
+
+        with self._lock:
+            if self._text_encoder is None and prompt:
+                from engine.encoders import TextEncoder
+
+                self._text_encoder = TextEncoder()
+            return generate_motion(self.checkpoint, prompt, clip, text_encoder=self._text_encoder,
+                                   image_encoder=self._image_encoder, cancelled=cancelled, **options)
+
+    def cancel(self) -> None:
+        """Stop every generate() called before now (it raises GenerationCancelled)."""
+        self._calls.cancel_all()
+
+    def encode_image(self, image: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 RGB -> (1280,) float32 pooled EfficientNet-Lite0 features."""
+        with self._lock:
+            if self._image_encoder is None:
+                from engine.encoders import ImageEncoder
+
+                self._image_encoder = ImageEncoder()
+            return np.asarray(self._image_encoder.encode(np.asarray(image)[None]).pooled[0], np.float32)
+
+    def close(self) -> None:
+        pass
+
+
+class ModelProcess:
+    """The model in a spawned child process (see the module doc). Starting it loads the
+    checkpoint and both encoders there (seconds); `close()` ends it."""
+
+    def __init__(self, checkpoint_dir: str | os.PathLike[str], torch_threads: int = 1, device: str = "cpu"):
+        self.checkpoint_dir = Path(checkpoint_dir)
+        self.torch_threads = int(torch_threads)
+        self.device = device
+        self.model_config = read_model_config(self.checkpoint_dir)  # a bad folder fails here, clearly
+        self._lock = threading.Lock()
+        self._process = None
+        self._conn = None
+        self.calls = 0
+        self._numbers = _CallNumbers(multiprocessing.get_context("spawn").Value("q", 0, lock=False))
+        self._start()
+
+    # -- the two calls
+    def generate(self, prompt: str | None, clip: Clip | None, **options) -> Clip:
+        """engine.generate.generate_motion(checkpoint, prompt, clip, **options), in the child."""
+        return self._call("generate", self._numbers.next(), prompt, clip, options)
+
+    def cancel(self) -> None:
+        """Stop every generate() called before now, in the child too (GenerationCancelled)."""
+        self._numbers.cancel_all()
+
+    def encode_image(self, image: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 RGB -> (1280,) float32 pooled EfficientNet-Lite0 features, in the child."""
+        return self._call("encode_image", np.ascontiguousarray(image))
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._process is None else self._process.pid
+
+    def close(self) -> None:
+        with self._lock:
+            if self._process is None:
+                return
+            try:
+                self._conn.send(("close",))
+            except (OSError, BrokenPipeError):
+                pass
+            self._process.join(timeout=10.0)
+            if self._process.is_alive():
+                self._process.kill()
+                self._process.join(timeout=5.0)
+            self._conn.close()
+            self._process = self._conn = None
+
+    # -- plumbing
+    def _start(self) -> None:
+        context = multiprocessing.get_context("spawn")  # fork would copy the caller's threads and GL state
+        parent, child = context.Pipe(duplex=True)
+        process = context.Process(target=_serve, name="egoprimo-model", daemon=True,
+                                  args=(child, str(self.checkpoint_dir), self.torch_threads, self.device,
+                                        self._numbers.cancel_below))
+        process.start()
+        child.close()
+        if not parent.poll(READY_TIMEOUT_S):
+            process.kill()
+            raise ModelProcessError(f"the model process did not start within {READY_TIMEOUT_S:g} s "
+                                    f"(checkpoint {self.checkpoint_dir})")
+        try:
+            reply = parent.recv()
+        except EOFError:
+            process.join(timeout=5.0)
+            raise ModelProcessError(f"the model process exited while starting (exit code {process.exitcode}); "
+                                    f"checkpoint {self.checkpoint_dir}") from None
+        if reply[0] != "ready":
+            process.join(timeout=5.0)
+            raise ModelProcessError(f"the model process could not load {self.checkpoint_dir}: {reply[2]}")
+        self._process, self._conn = process, parent
+
+    def _call(self, name: str, *args):
+        with self._lock:
+            if self._process is None:
+                self._start()
+            try:
+                self._conn.send((name, *args))
+                reply = self._conn.recv()
+            except (EOFError, OSError, BrokenPipeError):
+                process = self._process
+                process.join(timeout=5.0)
+                self._process = self._conn = None
+                raise ModelProcessError(
+                    f"the model process died during {name} (exit code {process.exitcode}); "
+                    f"the next call starts a fresh one") from None
+            self.calls += 1
+        if reply[0] == "ok":
+            return reply[1]
+        error = reply[1]
+        if isinstance(error, BaseException):
+            raise error
+        raise ModelProcessError(f"{name} failed in the model process: {reply[2]}")
+
+
+def _serve(conn, checkpoint_dir: str, torch_threads: int, device: str, cancel_below) -> None:
+    """The child: load once, then answer requests until "close" or the parent goes away."""
+    try:
+        import torch
+
+        torch.set_num_threads(torch_threads)
+        from engine.checkpoint import load_checkpoint
+        from engine.encoders import TextEncoder
+
+        model = InProcessModel(load_checkpoint(checkpoint_dir, device=device), text_encoder=TextEncoder())
+    except BaseException as error:  # report why, then exit
+        conn.send(("failed", None, f"{type(error).__name__}: {error}"))
+        return
+    conn.send(("ready",))
+    numbers = _CallNumbers(cancel_below)
+
+    def generate(number, prompt, clip, options):
+        return model._generate(prompt, clip, lambda: numbers.cancelled(number), options)
+
+    handlers = {"generate": generate, "encode_image": model.encode_image}
+    while True:
+        try:
+            request = conn.recv()
+        except (EOFError, OSError):
+            return  # the parent is gone
+        if request[0] == "close":
+            return
+        started = time.perf_counter()
+        try:
+            result = handlers[request[0]](*request[1:])
+            reply = ("ok", result)
+        except Exception as error:
+            try:
+                reply = ("error", _picklable(error), f"{type(error).__name__}: {error}")
+            except Exception:
+                reply = ("error", None, traceback.format_exc(limit=3))
+        log.debug("%s took %.3f s", request[0], time.perf_counter() - started)
+        try:
+            conn.send(reply)
+        except (EOFError, OSError, BrokenPipeError):
+            return
+
+
+class _CallNumbers:
+    """Numbered generate() calls and a bar below which they are cancelled. The bar lives in
+    shared memory for ModelProcess, so the child sees a cancel while it samples."""
+
+    def __init__(self, cancel_below=None):
+        self.cancel_below = cancel_below if cancel_below is not None else _Box()
+        self._next = 0
+        self._lock = threading.Lock()
+
+    def next(self) -> int:
+        with self._lock:
+            self._next += 1
+            return self._next
+
+    def cancel_all(self) -> None:
+        with self._lock:
+            self.cancel_below.value = self._next + 1
+
+    def cancelled(self, number: int) -> bool:
+        return number < self.cancel_below.value
+
+
+class _Box:
+    value = 0
+
+
+def _picklable(error: Exception) -> Exception | None:
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(error))
+        return error
+    except Exception:
+        return None

@@ -1,0 +1,72 @@
+"""robot/live.py on the real MuJoCo G1 with the real placo controller: a reference that
+jumps is followed no faster than the speed limit and without a fall; bad reference
+frames never reach the motors."""
+
+import os
+
+import numpy as np
+import pytest
+
+from engine import skeleton as sk
+from robot.live import LiveConfig, LiveTracker
+from robot.sim import SimulatedG1
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+SMPL_L_SHOULDER, SMPL_R_SHOULDER = 16, 17
+
+
+def _pose(right_arm_up: bool) -> np.ndarray:
+    """(24, 3) SMPL joints standing, arms down, or the right arm straight up."""
+    pose, trans = sk.rest_pose_upright(1)
+    pose[0, SMPL_L_SHOULDER] = [0, 0, -1.3]
+    pose[0, SMPL_R_SHOULDER] = [0, 0, -1.4 if right_arm_up else 1.3]
+    return sk.joints_from_pose(pose, trans)[0]
+
+
+@pytest.fixture()
+def sim():
+    sim = SimulatedG1(realtime=False)
+    yield sim
+    sim.close()
+
+
+def _wrist_z(tracker):
+    return float(tracker.controller.robot.get_T_world_frame("right_wrist_yaw_link")[2, 3])
+
+
+def test_a_jumping_reference_is_followed_at_the_speed_limit_without_a_fall(sim):
+    down, up = _pose(False), _pose(True)
+    tracker = LiveTracker(sim, config=LiveConfig(max_joint_speed_rad_s=4.0))
+    reference = lambda t_s: up if t_s >= 1.0 else down  # noqa: E731
+    tracker.reset(reference)
+    targets, wrist = [], []
+    while tracker.clock_s < 3.0:
+        report = tracker.tick(reference)
+        assert report.fell is None, report.fell
+        targets.append(report.q_ref_rad)
+        wrist.append(_wrist_z(tracker))
+    steps = np.abs(np.diff(np.array(targets), axis=0)).max(axis=1)  # (ticks - 1,) rad per tick
+    assert steps.max() <= 4.0 * tracker.dt_s + 1e-9
+    assert tracker.speed_limited_ticks > 10  # the jump was slowed, over many ticks
+    at_1s = int(1.0 / tracker.dt_s)
+    assert max(wrist) > wrist[at_1s] + 0.4, f"the wrist rose {max(wrist) - wrist[at_1s]:.2f} m"
+    assert tracker.falls == 0
+
+
+def test_bad_reference_frames_never_reach_the_motors(sim):
+    down = _pose(False)
+    broken = down.copy()
+    broken[5] = np.nan
+    tracker = LiveTracker(sim)
+    tracker.reset(lambda t_s: down)
+    while tracker.clock_s < 0.6:
+        tracker.tick(lambda t_s: down)
+    held = tracker.tick(lambda t_s: down).q_ref_rad
+    for _ in range(50):
+        report = tracker.tick(lambda t_s: broken)
+        assert np.isfinite(report.torques_nm).all() and np.isfinite(report.q_ref_rad).all()
+    assert tracker.reference_errors >= 1
+    assert "joint 'right_knee' is [nan nan nan] (NaN or infinite)" in report.reference_error
+    assert np.abs(report.q_ref_rad - held).max() < 0.05  # the last good frame goes on
+    assert tracker.falls == 0

@@ -36,7 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = _add(sub, "run", help="REPL + simulated G1 + browser view + Zenoh (the default)")
     run.add_argument("--headless", action="store_true", help="no browser view")
-    run.add_argument("--source", default="sim", help="sim | replay:F.mcap | zenoh | video:F | webcam:N")
+    run.add_argument("--source", default="sim",
+                     help="egocentric input: sim (the robot's head camera, default) | replay:F.npz (a clip) | "
+                          "replay:F.mcap (a recorded session) | video:F | webcam[:N]; replays loop in real time")
     run.add_argument("--mode", choices=("generate", "mimic"), default="generate", help="prompt-driven generation (default) or mimicking an egocentric stream")
     run.add_argument("--script", type=Path, help="a file of prompts/commands to run instead of typing")
     run.add_argument("--duration", type=float, help="stop after this many seconds")

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from app.sources import SourceFeeder, open_source, parse_source
 from engine.errors import EgoPriMoError
 from engine.model_process import PlanningModel
 from engine.streaming import MODES, StreamConfig, StreamError, StreamingEngine
@@ -31,7 +32,7 @@ log = logging.getLogger(__name__)
 HELP = {
     "/help": "this list",
     "/mode generate|mimic": "prompt-driven generation, or mimicking an egocentric stream",
-    "/source": "where the egocentric input comes from (this session's source)",
+    "/source": "where the egocentric input comes from (set with `egoprimo run --source ...`)",
     "/record start [F.mcap]|stop": "record the session to MCAP",
     "/stop": "hold the pose now (until the next prompt)",
     "/reset": "reset the simulation and the engine (back to the idle prompt)",
@@ -39,6 +40,10 @@ HELP = {
     "/steps N": "sampler steps per re-plan (1-100; default 5)",
     "/quit": "end the session",
 }
+
+
+MIMIC_NEEDS_A_WEARER = ("mimic follows a wearer's egocentric stream: start with `egoprimo run --mode mimic "
+                        "--source replay:F.npz|replay:F.mcap|video:F|webcam`")
 
 
 class CommandError(EgoPriMoError, ValueError):
@@ -71,7 +76,15 @@ class LiveSession:
         if mode not in MODES:
             raise CommandError(f"unknown mode {mode!r}; the modes are {', '.join(MODES)}")
         self.config = config
-        self.source = source
+        try:  # opened first: a bad source fails before anything starts (and the model is let go)
+            self.source_spec = parse_source(source)
+            if mode == "mimic" and self.source_spec.kind == "sim":
+                raise CommandError(MIMIC_NEEDS_A_WEARER)
+            stream = None if self.source_spec.kind == "sim" else open_source(self.source_spec, config.camera_size_px)
+        except EgoPriMoError:
+            model.close()
+            raise
+        self.source = str(self.source_spec)
         self.say = say or (lambda text: log.info(text))
         # CPU rendering (Mesa llvmpipe) spreads each head-camera frame over every core, under
         # the model's; one render thread keeps it on the control loop's core (an explicit setting wins)
@@ -80,6 +93,8 @@ class LiveSession:
         self.tracker = LiveTracker(self.sim)
         self.engine = StreamingEngine(model, config.stream, mode=mode)  # owns the model from here
         self.engine.error_listeners.append(lambda message: self.say(f"engine: {message}"))
+        self.feeder = None if stream is None else SourceFeeder(stream, self.engine.ego, lambda: self.clock_s,
+                                                                 self._source_frame, self.say)
         self.recorder = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -95,6 +110,8 @@ class LiveSession:
     def start(self) -> None:
         self.engine.start(0.0)
         self.tracker.reset(self.engine.joints_at)
+        if self.feeder is not None:
+            self.feeder.start()
         self._thread = threading.Thread(target=self._control_loop, name="control", daemon=True)
         self._thread.start()
 
@@ -102,6 +119,8 @@ class LiveSession:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10.0)
+        if self.feeder is not None:
+            self.feeder.close()
         self.engine.close()
         if self.recorder is not None:
             self.recorder.close()
@@ -176,13 +195,19 @@ class LiveSession:
         if verb == "/mode":
             if not arg:
                 return Answer(f"mode: {self.engine.mode} (choose from {', '.join(MODES)})")
+            if arg == "mimic" and self.feeder is None:
+                raise CommandError(MIMIC_NEEDS_A_WEARER)
             self.engine.set_mode(arg)
             return Answer(f"mode: {arg}")
         if verb == "/source":
             if arg and arg != self.source:
                 raise CommandError(f"this session's source is {self.source!r}; start `egoprimo run --source {arg}` "
                                    "to use another")
-            return Answer(f"source: {self.source}")
+            if self.feeder is None:
+                return Answer(f"source: {self.source} (the robot's head camera, {self.config.camera_fps:g} fps)")
+            head = "with head poses" if self.feeder.stream.has_head_pose else "no head poses (masked)"
+            return Answer(f"source: {self.source} ({head}; {self.feeder.frames_pushed} frames in, "
+                          f"pass {self.feeder.passes + 1})")
         if verb == "/record":
             return self._record(arg)
         raise CommandError(f"unknown command {verb!r}; /help lists the commands")
@@ -240,6 +265,11 @@ class LiveSession:
             parts.append(f"recording {self.recorder.path.name}")
         return " | ".join(parts)
 
+    def _source_frame(self, t_s, image, pose7) -> None:
+        recorder = self.recorder
+        if recorder is not None:
+            recorder.ego_frame(t_s, image, pose7)
+
     # -- the control loop
     def _control_loop(self) -> None:
         try:
@@ -261,12 +291,11 @@ class LiveSession:
     def _tick(self) -> None:
         t = self.clock_s
         self.engine.advance(t)
-        if t >= self._next_camera_s - 1e-9:
+        if self.feeder is None and t >= self._next_camera_s - 1e-9:
             size = self.config.camera_size_px
             image = self.sim.render_head_camera(size, size)
             pose7 = self.sim.head_camera_pose()
-            if self.engine.mode == "generate":  # mimic's frames come from the wearer's source
-                self.engine.ego.push_frame(t, image)
+            self.engine.ego.push_frame(t, image)
             if self.recorder is not None:
                 self.recorder.ego_frame(t, image, pose7)
             self._next_camera_s += 1.0 / self.config.camera_fps

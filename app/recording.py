@@ -139,13 +139,16 @@ class SessionRecorder:
             "joint_pos_rad": np.round(state.joint_pos_rad, 6).tolist(),
             "foot_contact": [bool(c) for c in state.foot_contact]})
 
-    def ego_frame(self, t_s: float, image_rgb: np.ndarray, pose7: np.ndarray) -> None:
+    def ego_frame(self, t_s: float, image_rgb: np.ndarray, pose7: np.ndarray | None) -> None:
+        """One egocentric frame (JPEG) and, where the source has it, the camera's pose."""
         ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(image_rgb[..., ::-1]),
                                 [cv2.IMWRITE_JPEG_QUALITY, self._jpeg_quality])
         if not ok:
             raise RecordingError(f"could not JPEG-encode an ego frame of shape {image_rgb.shape}")
         self._write("/ego/image", t_s, {"timestamp": _stamp(t_s), "frame_id": "head_camera",
                                         "data": base64.b64encode(jpeg.tobytes()).decode("ascii"), "format": "jpeg"})
+        if pose7 is None:
+            return
         w, x, y, z = (float(v) for v in pose7[3:7])
         self._write("/ego/pose", t_s, {"timestamp": _stamp(t_s), "frame_id": "world", "pose": {
             "position": dict(zip("xyz", (float(v) for v in pose7[:3]))),

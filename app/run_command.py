@@ -68,9 +68,12 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     from engine.checkpoint import shipped_checkpoint_dir
     from engine.model_process import ModelProcess
 
-    if source != "sim":
-        raise EgoPriMoError(f"--source {source}: only the simulated robot's head camera (sim) is built so far; "
-                            "clip, video and Zenoh sources come next")
+    from app.sources import parse_source
+
+    if parse_source(source).kind == "sim" and mode == "mimic":  # a bad --source fails before the model loads
+        from app.live_session import MIMIC_NEEDS_A_WEARER
+
+        raise EgoPriMoError(MIMIC_NEEDS_A_WEARER)
     if duration is not None and not duration > 0:
         raise EgoPriMoError(f"--duration must be > 0 simulated seconds, got {duration}")
     lines = parse_script(script) if script is not None else None
@@ -137,12 +140,14 @@ def _run_script(session, lines: list[ScriptLine], end_s: float) -> None:
 
 
 def _run_stdin(session, duration: float | None) -> None:
-    """Lines from a pipe, as if typed; ends at end of input (or --duration)."""
+    """Lines from a pipe, as if typed; ends at end of input, or with --duration when that
+    is over (an empty or closed stdin then just runs the session), printing the status."""
     import threading
 
     if duration is not None:
         _stop_after(session, duration)
     done = threading.Event()
+    next_status = STATUS_EVERY_S
 
     def read():
         for line in sys.stdin:
@@ -155,7 +160,10 @@ def _run_stdin(session, duration: float | None) -> None:
         done.set()
 
     threading.Thread(target=read, daemon=True).start()
-    while session.running and not done.is_set():
+    while session.running and (duration is not None or not done.is_set()):
+        if session.clock_s >= next_status:
+            print(f"[{session.clock_s:6.2f} s] {session.status_line()} | {_body_line(session)}", flush=True)
+            next_status += STATUS_EVERY_S
         time.sleep(0.05)
 
 

@@ -11,8 +11,9 @@ instead (`ddpm`, `steps` respaced timesteps of its 1000, no guidance).
 
     task      needs from the clip               sees
     gen       nothing (no clip is fine)         the prompt, the clip's first 1 s of ego frames if given
-    recon     head poses and ego frames         the prompt, every head pose and ego frame
-                                                (covers min(duration, the clip's length))
+    recon     ego frames (head poses: best)     the prompt, every head pose and ego frame
+                                                (covers min(duration, the clip's length));
+                                                without head poses their cue is masked
     forecast  >= 2 s of motion (60 frames)      the prompt, the first 2 s of motion / head / ego
 
 The window's canonical frame is the clip's first head pose (else its SMPL head
@@ -237,12 +238,10 @@ def _check_request(task, steps, sampler, duration_s, guidance, t_max, objective=
 
 
 def _check_clip(task: str, clip: Clip, n: int, t_max: int) -> None:
-    if task == "recon":
-        missing = [name for name, has in (("head poses", clip.has_head), ("egocentric frames", clip.has_ego)) if not has]
-        if missing:
-            raise GenerateError(
-                f"--task recon needs a clip with head poses and egocentric frames; this clip has no "
-                f"{' and no '.join(missing)}. Use --task gen (prompt only) or --task forecast with it")
+    if task == "recon" and not clip.has_ego:  # head poses help a lot but may be missing (a video): masked
+        raise GenerateError(
+            "--task recon needs a clip with egocentric frames (and, best, head poses); this clip has no "
+            "egocentric frames. Use --task gen (prompt only) or --task forecast with it")
     if task == "forecast":
         seen = forecast_frames(t_max)
         if n <= seen:

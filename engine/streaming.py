@@ -72,6 +72,10 @@ class PromptError(StreamError):
     """An empty, overlong or unreadable prompt."""
 
 
+class StreamWaiting(StreamError):
+    """Not enough input yet for this re-plan (mimic's first 2 s); the plan goes on, quietly."""
+
+
 @dataclass(frozen=True)
 class StreamConfig:
     """How the engine plans. Times in seconds of the caller's clock."""
@@ -562,6 +566,10 @@ class StreamingEngine:
                 request = self._request()
             try:
                 plan = self._replan(request)
+            except StreamWaiting:
+                with self._lock:
+                    self._next_replan_s = self._now_s + self.config.replan_every_s
+                continue
             except GenerationCancelled:  # a newer request made it stale; if it was not, ask again
                 with self._lock:
                     self._cancelled += 1
@@ -607,7 +615,10 @@ class StreamingEngine:
             past_clip, start_s = self._mimic_past(request)
         else:
             past_clip, start_s = self._executed_past(request)
-        clip = self.model.generate(request["prompt"], past_clip, task="forecast", steps=request["steps"],
+        prompt = request["prompt"]
+        if request["mode"] == "mimic" and prompt == self.config.idle_prompt:
+            prompt = None  # mimic forecasts what the wearer does next, not "stand still"
+        clip = self.model.generate(prompt, past_clip, task="forecast", steps=request["steps"],
                                    sampler=setting.sampler, seed=seed, guidance=setting.guidance,
                                    duration_s=self.config.forecast_window_s)
         task = "mimic" if request["mode"] == "mimic" else "forecast"
@@ -658,21 +669,21 @@ class StreamingEngine:
         t_max = self.model.model_config.t_max
         span = int(min(t_max, math.floor(self.config.buffer_s * MOTION_FPS)))
         k_end = int(math.floor(now_s * MOTION_FPS + 1e-6))
-        frame_times = (np.arange(k_end - span + 1, k_end + 1)) / MOTION_FPS
-        frame_times = frame_times[frame_times >= 0]
-        heads = self.ego.heads_at(frame_times) if len(frame_times) >= past else None
-        if heads is None:
-            raise StreamError("mimic needs the wearer's head poses for the last 2 s at least: "
-                              "is the egocentric source sending them?")
-        start_s = float(frame_times[0])
-        times, feats = self.ego.frames_between(start_s, float(frame_times[-1]))
+        times, _ = self.ego.frames_between(now_s - span / MOTION_FPS, now_s)
         if not len(times):
             raise StreamError("mimic needs egocentric frames: the source has sent none for the last seconds")
+        k_first = max(k_end - span + 1, int(math.ceil(times[0] * MOTION_FPS - 1e-6)))
+        if k_end - k_first + 1 < past:
+            raise StreamWaiting("mimic waits for 2 s of the wearer's stream")
+        frame_times = np.arange(k_first, k_end + 1) / MOTION_FPS
+        heads = self.ego.heads_at(frame_times)  # None without head poses (a video): the model masks them
+        start_s = float(frame_times[0])
+        times, feats = self.ego.frames_between(start_s, float(frame_times[-1]))
         n = len(frame_times)
         rest_pose, rest_trans = sk.rest_pose_upright(n)  # not shown to the model (recon hides motion)
         clip = Clip(fps=MOTION_FPS, pose_aa=rest_pose.astype(np.float32), trans=rest_trans.astype(np.float32),
-                    head_pose=heads.astype(np.float32), ego_times_s=(times - start_s).astype(np.float32),
-                    ego_features=feats)
+                    head_pose=None if heads is None else heads.astype(np.float32),
+                    ego_times_s=(times - start_s).astype(np.float32), ego_features=feats)
         setting = self.config.recon_sampler
         recon = self.model.generate(None, clip, task="recon", steps=setting.steps, sampler=setting.sampler,
                                     seed=self.config.seed + request["index"], guidance=setting.guidance,
@@ -681,7 +692,7 @@ class StreamingEngine:
         past_start_s = float(frame_times[n - past])
         keep = times >= past_start_s - 1e-6
         out = Clip(fps=MOTION_FPS, pose_aa=recon.pose_aa[last], trans=recon.trans[last],
-                   head_pose=heads[last].astype(np.float32),
+                   head_pose=None if heads is None else heads[last].astype(np.float32),
                    ego_times_s=(times[keep] - past_start_s).astype(np.float32) if keep.any() else None,
                    ego_features=feats[keep] if keep.any() else None)
         return out, past_start_s

@@ -93,9 +93,10 @@ def test_errors_say_what_to_do(ckpt, clip):
         generate_motion(ckpt, "walk", None, task="recon")
     with pytest.raises(GenerateError, match=r"--task forecast needs --clip CLIP"):
         generate_motion(ckpt, "walk", None, task="forecast")
-    with pytest.raises(GenerateError, match=r"--task recon needs a clip with head poses and egocentric frames; "
-                                            r"this clip has no head poses"):
-        generate_motion(ckpt, "walk", clip.replace(head_pose=None), task="recon")
+    with pytest.raises(GenerateError, match=r"--task recon needs a clip with egocentric frames \(and, best, head "
+                                            r"poses\); this clip has no egocentric frames"):
+        generate_motion(ckpt, "walk", clip.replace(ego_times_s=None, ego_frames=None, ego_features=None), task="recon")
+    assert generate_motion(ckpt, "walk", clip.replace(head_pose=None), task="recon", steps=2).n_frames == min(clip.n_frames, 240)
     with pytest.raises(GenerateError, match=r"needs the clip's first 60 frames"):
         generate_motion(ckpt, "walk", make_clip(n_frames=40), task="forecast")
     for duration in (0.0, -1.0, 8.5, float("nan")):

@@ -157,8 +157,45 @@ def test_script_lines_times_and_errors(tmp_path):
         parse_script(path)
 
 
-def test_run_refuses_an_unbuilt_source(capsys):
+def test_run_refuses_a_bad_source_before_loading_the_model(capsys, tmp_path):
     from app.cli import main
 
-    assert main(["run", "--headless", "--source", "video:x.mp4", "--duration", "1"]) == 1
-    assert "only the simulated robot's head camera (sim) is built so far" in capsys.readouterr().err
+    assert main(["run", "--headless", "--source", f"video:{tmp_path / 'x.mp4'}", "--duration", "1"]) == 1
+    assert "no file at" in capsys.readouterr().err
+    assert main(["run", "--headless", "--source", "zenoh", "--duration", "1"]) == 1
+    assert "zenoh comes with the Zenoh bridge" in capsys.readouterr().err
+    assert main(["run", "--headless", "--mode", "mimic", "--duration", "1"]) == 1
+    assert "mimic follows a wearer's egocentric stream" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_video_source_feeds_the_engine_and_mimic_follows_it(tmp_path):
+    import cv2
+
+    path = tmp_path / "room.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (160, 120))
+    for k in range(90):
+        frame = np.full((120, 160, 3), 80, np.uint8)
+        frame[40:80, k:k + 30] = (0, 180, 255)
+        writer.write(frame)
+    writer.release()
+    printed = []
+    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), source=f"video:{path}",
+                          say=printed.append)
+    plans = []
+    session.engine.plan_listeners.append(plans.append)
+    session.start()
+    try:
+        assert session.wait_until(2.5, timeout_s=60)
+        answer = session.handle("/source")
+        assert answer.ok and "no head poses (masked)" in answer.text
+        assert session.feeder.frames_pushed >= 20  # 10 fps on the session clock
+        times, feats = session.engine.ego.frames_between(0.0, session.clock_s)
+        assert len(times) >= 15 and feats.shape[1] == 1280
+        assert session.handle("/mode mimic").ok
+        assert session.wait_until(session.clock_s + 4.0, timeout_s=60)
+        assert "mimic" in {p.task for p in plans}  # reconstructed from the video alone (head cue masked)
+        assert session.engine.status().errors == 0, session.engine.status().last_error
+        assert any("reached its end; looping" in line for line in printed)
+    finally:
+        session.close()

@@ -1,4 +1,5 @@
-"""`egoprimo bench`: throughput of the motion core, the model, the synthetic world and the encoders.
+"""`egoprimo bench`: throughput of the motion core, the model, the synthetic world, the
+encoders, the robot, and the live app with everything running (app/bench_live.py).
 
 Every figure is the median over repeats measured in one run; the machine's
 cores and torch's thread count are printed with them.
@@ -166,7 +167,22 @@ def bench_quality_vs_steps(repeats: int) -> dict[str, float]:
     return bench_quality(n_clips=max(2, repeats // 2 + 1) if repeats < 15 else 12)
 
 
-def run_benchmarks(quick: bool = False, out: Path | None = None) -> int:
+def bench_live_session(repeats: int, duration_s: float | None = None) -> dict[str, float]:
+    from app.bench_live import bench_live
+
+    return bench_live(duration_s or (15.0 if repeats < 15 else 60.0))
+
+
+SECTIONS = ("motion", "model", "synth", "encoders", "robot", "control", "quality", "live")
+
+
+def run_benchmarks(quick: bool = False, out: Path | None = None, only: tuple[str, ...] = (),
+                   live_duration_s: float | None = None) -> int:
+    unknown = [name for name in only if name not in SECTIONS]
+    if unknown:
+        from engine.errors import EgoPriMoError
+
+        raise EgoPriMoError(f"--only {','.join(unknown)}: the sections are {', '.join(SECTIONS)}")
     repeats = 3 if quick else 15
     header = {
         "machine": platform.machine(),
@@ -177,12 +193,17 @@ def run_benchmarks(quick: bool = False, out: Path | None = None) -> int:
     }
     print("egoprimo bench: " + ", ".join(f"{k} {v}" for k, v in header.items()))
     results: dict[str, float] = {}
-    for name, bench in (("motion", bench_motion), ("model", bench_model), ("synth", bench_synth),
-                        ("encoders", bench_encoders), ("robot", bench_robot), ("control", bench_control), ("quality vs steps", bench_quality_vs_steps)):
-        print(f"[{name}]")
+    sections = (("motion", bench_motion), ("model", bench_model), ("synth", bench_synth),
+                ("encoders", bench_encoders), ("robot", bench_robot), ("control", bench_control),
+                ("quality", bench_quality_vs_steps),
+                ("live", lambda r: bench_live_session(r, live_duration_s)))
+    for name, bench in sections:
+        if only and name not in only:
+            continue
+        print(f"[{name}]", flush=True)
         for key, value in bench(repeats).items():
             results[key] = value
-            print(f"  {key:50s} {value:12.1f}")
+            print(f"  {key:50s} {value:12.3f}" if abs(value) < 10 else f"  {key:50s} {value:12.1f}", flush=True)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"header": header, "results": results}, indent=1))

@@ -246,9 +246,13 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--bvh", type=Path, help="write the session's SMPL motion as BVH")
     ex.add_argument("--csv", type=Path, help="write the robot's trajectory as CSV")
 
-    bench = _add(sub, "bench", help="benchmarks: kinematics, features, encoders")
+    bench = _add(sub, "bench", help="benchmarks: kinematics, model, encoders, robot, the live app")
     bench.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
     bench.add_argument("--out", type=Path, help="also write the results as JSON here")
+    bench.add_argument("--only", default="", help="comma-separated sections: motion, model, synth, encoders, robot, "
+                                                  "control, quality, live (default: all)")
+    bench.add_argument("--live-duration", type=float, help="simulated seconds of the live session (default 60; "
+                                                           "15 with --quick; the 10-minute memory run is 600)")
     return parser
 
 
@@ -348,7 +352,8 @@ def main(argv: list[str] | None = None) -> int:
         if name == "bench":
             from app.bench import run_benchmarks
 
-            return run_benchmarks(quick=args.quick, out=args.out)
+            only = tuple(name.strip() for name in args.only.split(",") if name.strip())
+            return run_benchmarks(quick=args.quick, out=args.out, only=only, live_duration_s=args.live_duration)
     except EgoPriMoError as exc:
         print(f"egoprimo {name}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

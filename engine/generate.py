@@ -102,6 +102,7 @@ def generate_motion(
     image_encoder=None,
     timings: dict | None = None,
     cancelled: Callable[[], bool] | None = None,
+    bf16: bool = False,
 ) -> Clip:
     """Sample one motion of `duration_s` seconds (30 fps) for `task`; returns a canonical Clip.
 
@@ -113,7 +114,8 @@ def generate_motion(
     (all-MiniLM-L6-v2, EfficientNet-Lite0) unless given. timings: if a dict, filled
     with "conditions_s" and "sampling_s" (seconds). cancelled: asked before every model
     call; True stops the sampling with GenerationCancelled (the streaming engine drops a
-    re-plan that a new prompt made stale)."""
+    re-plan that a new prompt made stale). bf16: run the network under bfloat16 autocast
+    (the live app on CPUs with native bf16 matrix units; evaluation stays float32)."""
     config = checkpoint.model_config
     objective = getattr(type(checkpoint.model), "objective", "flow_matching")
     sampler = DEFAULT_SAMPLER[objective] if sampler is None else sampler
@@ -170,6 +172,9 @@ def generate_motion(
         def network(x, tau, conditions):
             if cancelled is not None and cancelled():
                 raise GenerationCancelled("generation cancelled by its caller")
+            if bf16:
+                with torch.autocast(device.type, dtype=torch.bfloat16):
+                    return model(x, tau, conditions).float()
             return model(x, tau, conditions)
 
         if objective == "ddpm_x0":

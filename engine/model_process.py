@@ -9,7 +9,8 @@
 
 Both do the same thing, `engine.generate.generate_motion` and the egocentric image
 encoder, with the same arguments and results. `ModelProcess` runs them in a child
-process (spawned, one torch thread by default) and talks to it over a pipe: the control
+process (spawned, one torch thread by default; bfloat16 autocast where the CPU multiplies
+bf16 natively, AMX or AVX-512 BF16: 10-30 % faster here) and talks to it over a pipe: the control
 loop's Python (placo, MuJoCo, retargeting) and the model's then never wait for one
 interpreter lock, and the model has about one of the two cores to itself. Calls from
 several threads are served one at a time, in the order they arrive. A request the model
@@ -27,6 +28,7 @@ import os
 import threading
 import time
 import traceback
+import warnings
 from pathlib import Path
 from typing import Protocol
 
@@ -39,6 +41,20 @@ from engine.errors import EgoPriMoError
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 180.0  # loading torch, the checkpoint and both encoders on a busy machine
+PRECISIONS = ("auto", "float32", "bfloat16")  # auto: bfloat16 where the device multiplies it natively
+
+
+def native_bf16(device: str = "cpu") -> bool:
+    """True where bfloat16 matrix products are native: a CUDA GPU, or a CPU with AMX or
+    AVX-512 BF16 (oneDNN says). Elsewhere bf16 is emulated, slower than float32."""
+    import torch
+
+    if str(device).startswith("cuda"):
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
 
 
 class ModelProcessError(EgoPriMoError, RuntimeError):
@@ -63,8 +79,11 @@ class InProcessModel:
     """The model in this process. `checkpoint`: a LoadedCheckpoint; the encoders are made
     on first use unless given (tests share one text encoder)."""
 
-    def __init__(self, checkpoint, text_encoder=None, image_encoder=None):
+    def __init__(self, checkpoint, text_encoder=None, image_encoder=None, bf16: bool = False):
         self.checkpoint = checkpoint
+        self.bf16 = bool(bf16)
+        if self.bf16:  # torch notes, per call, that RMSNorm's float32 weight meets bf16 input: expected here
+            warnings.filterwarnings("ignore", message="Mismatch dtype between input and weight")
         self.model_config = checkpoint.model_config
         self._text_encoder = text_encoder
         self._image_encoder = image_encoder
@@ -85,7 +104,8 @@ class InProcessModel:
 
                 self._text_encoder = TextEncoder()
             return generate_motion(self.checkpoint, prompt, clip, text_encoder=self._text_encoder,
-                                   image_encoder=self._image_encoder, cancelled=cancelled, **options)
+                                   image_encoder=self._image_encoder, cancelled=cancelled, bf16=self.bf16,
+                                   **options)
 
     def cancel(self) -> None:
         """Stop every generate() called before now (it raises GenerationCancelled)."""
@@ -108,10 +128,14 @@ class ModelProcess:
     """The model in a spawned child process (see the module doc). Starting it loads the
     checkpoint and both encoders there (seconds); `close()` ends it."""
 
-    def __init__(self, checkpoint_dir: str | os.PathLike[str], torch_threads: int = 1, device: str = "cpu"):
+    def __init__(self, checkpoint_dir: str | os.PathLike[str], torch_threads: int = 1, device: str = "cpu",
+                 precision: str = "auto"):
+        if precision not in PRECISIONS:
+            raise ModelProcessError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
         self.checkpoint_dir = Path(checkpoint_dir)
         self.torch_threads = int(torch_threads)
         self.device = device
+        self.bf16 = precision == "bfloat16" or precision == "auto" and native_bf16(device)
         self.model_config = read_model_config(self.checkpoint_dir)  # a bad folder fails here, clearly
         self._lock = threading.Lock()
         self._process = None
@@ -158,7 +182,7 @@ class ModelProcess:
         parent, child = context.Pipe(duplex=True)
         process = context.Process(target=_serve, name="egoprimo-model", daemon=True,
                                   args=(child, str(self.checkpoint_dir), self.torch_threads, self.device,
-                                        self._numbers.cancel_below))
+                                        self._numbers.cancel_below, self.bf16))
         process.start()
         child.close()
         if not parent.poll(READY_TIMEOUT_S):
@@ -169,8 +193,10 @@ class ModelProcess:
             reply = parent.recv()
         except EOFError:
             process.join(timeout=5.0)
-            raise ModelProcessError(f"the model process exited while starting (exit code {process.exitcode}); "
-                                    f"checkpoint {self.checkpoint_dir}") from None
+            raise ModelProcessError(
+                f"the model process exited while starting (exit code {process.exitcode}; its error is above); "
+                f"checkpoint {self.checkpoint_dir}. A script that starts a ModelProcess must do it under "
+                "`if __name__ == '__main__':` (the child re-imports the script)") from None
         if reply[0] != "ready":
             process.join(timeout=5.0)
             raise ModelProcessError(f"the model process could not load {self.checkpoint_dir}: {reply[2]}")
@@ -199,7 +225,7 @@ class ModelProcess:
         raise ModelProcessError(f"{name} failed in the model process: {reply[2]}")
 
 
-def _serve(conn, checkpoint_dir: str, torch_threads: int, device: str, cancel_below) -> None:
+def _serve(conn, checkpoint_dir: str, torch_threads: int, device: str, cancel_below, bf16: bool) -> None:
     """The child: load once, then answer requests until "close" or the parent goes away."""
     try:
         import torch
@@ -208,7 +234,7 @@ def _serve(conn, checkpoint_dir: str, torch_threads: int, device: str, cancel_be
         from engine.checkpoint import load_checkpoint
         from engine.encoders import TextEncoder
 
-        model = InProcessModel(load_checkpoint(checkpoint_dir, device=device), text_encoder=TextEncoder())
+        model = InProcessModel(load_checkpoint(checkpoint_dir, device=device), text_encoder=TextEncoder(), bf16=bf16)
     except BaseException as error:  # report why, then exit
         conn.send(("failed", None, f"{type(error).__name__}: {error}"))
         return

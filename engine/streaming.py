@@ -85,7 +85,7 @@ class StreamConfig:
     prompt_blend_s: float = 0.6  # cross-fade into the generation that answers a new prompt
     buffer_s: float = 8.0  # egocentric frames, head poses and executed motion kept
     answer_s: float = 3.0  # the generation answering a prompt covers this much (the first forecast comes 2 s in)
-    forecast_window_s: float = 6.0  # each forecast: the 2 s of executed past shown + 4 s ahead
+    forecast_window_s: float = 5.0  # each forecast: the 2 s of executed past shown + 3 s ahead
     idle_prompt: str = "stand still"  # what the body does before the first prompt and after /reset
     max_prompt_chars: int = 300
     sampler: SamplerSetting = INTERACTIVE_SAMPLER["forecast"]

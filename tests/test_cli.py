@@ -136,9 +136,16 @@ def test_bench_quick_runs_and_writes_json(tmp_path, capsys):
                 "small_forward_ms", "small_euler4_8s_ms", "params_paper", "euler50_recon_mpjpe_mm",
                 "interactive_gen_euler5_cfg2.5_sampling_ms", "interactive_recon_euler8_recon_mpjpe_mm",
                 "retarget_offline_frames_per_s", "retarget_online_step_median_ms", "control_solve_median_ms",
-                "control_closed_loop_real_time_factor_with_head_camera_10fps"):
+                "control_closed_loop_real_time_factor_with_head_camera_10fps", "live_prompt_to_motion_median_ms",
+                "live_replan_median_ms_last_50", "live_real_time_factor_median"):
         assert results[key] > 0
+    assert results["live_prompts"] >= 2 and results["live_engine_errors"] == 0
     assert f"results: {out}" in capsys.readouterr().out
+
+
+def test_bench_only_names_its_sections(capsys):
+    assert main(["bench", "--only", "motion,nonsense"]) == 1
+    assert "--only nonsense: the sections are motion, model" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -18,7 +18,7 @@ OPTIONS = dict(task="gen", steps=2, sampler="euler", seed=3, guidance=2.5, durat
 
 @pytest.fixture(scope="module")
 def child():
-    model = ModelProcess(shipped_checkpoint_dir())
+    model = ModelProcess(shipped_checkpoint_dir(), precision="float32")  # to compare with float32 here
     yield model
     model.close()
 
@@ -71,3 +71,19 @@ def test_cancel_stops_a_generation_in_flight_and_not_the_next(child, where):
     worker.join(timeout=60)
     assert "error" in outcome and "cancelled" in str(outcome["error"])
     assert model.generate("wave", None, **OPTIONS).n_frames == 60  # called after the cancel: it runs
+
+
+def test_bf16_autocast_moves_the_motion_millimetres_not_more():
+    from engine import skeleton as sk
+
+    checkpoint = load_checkpoint(shipped_checkpoint_dir())
+    options = {**OPTIONS, "steps": 5, "duration_s": 3.0}
+    a = InProcessModel(checkpoint).generate("squat down", None, **options)
+    b = InProcessModel(checkpoint, bf16=True).generate("squat down", None, **options)
+    c = InProcessModel(checkpoint).generate("squat down", None, **{**options, "seed": 99})
+    joints = [sk.joints_from_pose(clip.pose_aa, clip.trans) for clip in (a, b, c)]
+    bf16_mm = 1e3 * np.linalg.norm(joints[0] - joints[1], axis=-1).mean()
+    seed_mm = 1e3 * np.linalg.norm(joints[0] - joints[2], axis=-1).mean()
+    assert 0 < bf16_mm < 15 and seed_mm > 5 * bf16_mm, (bf16_mm, seed_mm)
+    with pytest.raises(ModelProcessError, match="precision must be one of auto, float32, bfloat16"):
+        ModelProcess(shipped_checkpoint_dir(), precision="fp8")

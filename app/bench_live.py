@@ -36,10 +36,11 @@ def total_rss_mb(session) -> float:
 def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print) -> dict[str, float]:
     """Run a scripted live session of `duration_s` simulated seconds (in real time)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from app.live_session import LiveSession, SessionConfig
+    from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
     from engine.checkpoint import shipped_checkpoint_dir
     from engine.model_process import ModelProcess
 
+    limit_malloc_arenas()  # as `egoprimo run` does, before the model's process starts
     session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), say=lambda text: None)
     session.start()
     prompt_latency, rtf, memory, fall_prompts = [], [], [], []

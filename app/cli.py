@@ -34,19 +34,26 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    run = _add(sub, "run", help="REPL + simulated G1 + browser view + Zenoh (the default)")
+    run = _add(sub, "run", help="the live app: REPL + simulated G1 + streaming engine (the default command; "
+                                "browser view and Zenoh come next)")
     run.add_argument("--headless", action="store_true", help="no browser view")
     run.add_argument("--source", default="sim",
                      help="egocentric input: sim (the robot's head camera, default) | replay:F.npz (a clip) | "
                           "replay:F.mcap (a recorded session) | video:F | webcam[:N]; replays loop in real time")
-    run.add_argument("--mode", choices=("generate", "mimic"), default="generate", help="prompt-driven generation (default) or mimicking an egocentric stream")
-    run.add_argument("--script", type=Path, help="a file of prompts/commands to run instead of typing")
-    run.add_argument("--duration", type=float, help="stop after this many seconds")
+    run.add_argument("--mode", choices=("generate", "mimic"), default="generate",
+                     help="generate: motion from your prompts (default); mimic: reconstruct the wearer seen "
+                          "through --source (not sim) and follow them")
+    run.add_argument("--script", type=Path,
+                     help="a file of lines 'T TEXT' (T: session seconds, optional; TEXT: a prompt or /command) "
+                          "sent at T instead of typing")
+    run.add_argument("--duration", type=float, help="stop after this many simulated seconds (run in real time)")
     run.add_argument("--record", type=Path, help="record the session to F.mcap")
     run.add_argument("--checkpoint", type=Path, help="model checkpoint (default: the shipped one)")
-    run.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config for real deployments")
-    run.add_argument("--port", type=int, default=8080, help="browser view port (default 8080)")
-    run.add_argument("--robot", default="g1", help="Zenoh key prefix (default g1)")
+    run.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config for real deployments (the Zenoh "
+                                                           "bridge is not built yet: ignored)")
+    run.add_argument("--port", type=int, default=8080, help="browser view port (default 8080; the view is not "
+                                                            "built yet: ignored)")
+    run.add_argument("--robot", default="g1", help="Zenoh key prefix (default g1; not built yet: ignored)")
     run.add_argument("--steps", type=int, help="sampler steps per re-plan (default 5, the interactive sampler)")
 
     gen = _add(sub, "generate", help="generate, reconstruct or forecast one motion")

@@ -46,6 +46,21 @@ MIMIC_NEEDS_A_WEARER = ("mimic follows a wearer's egocentric stream: start with 
                         "--source replay:F.npz|replay:F.mcap|video:F|webcam`")
 
 
+def limit_malloc_arenas(arenas: int = 2) -> bool:
+    """Cap glibc's malloc arenas. Each thread that allocates (control, planner, encoder,
+    source) otherwise gets its own arena, and their fragmentation grew a 10-minute session
+    by 50 MB; with 2 arenas the main process grew 4 MB in 110 s instead of 18 MB. Also
+    set for the processes this one starts. False where the C library is not glibc."""
+    os.environ.setdefault("MALLOC_ARENA_MAX", str(arenas))
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        return libc.mallopt(-8, int(arenas)) == 1  # M_ARENA_MAX
+    except (OSError, AttributeError):
+        return False
+
+
 class CommandError(EgoPriMoError, ValueError):
     """A line the session does not understand; the answer says what it takes."""
 
@@ -89,6 +104,7 @@ class LiveSession:
         # CPU rendering (Mesa llvmpipe) spreads each head-camera frame over every core, under
         # the model's; one render thread keeps it on the control loop's core (an explicit setting wins)
         os.environ.setdefault("LP_NUM_THREADS", "1")
+        limit_malloc_arenas()
         self.sim = SimulatedG1(realtime=config.realtime)
         self.tracker = LiveTracker(self.sim)
         self.engine = StreamingEngine(model, config.stream, mode=mode)  # owns the model from here

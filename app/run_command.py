@@ -1,9 +1,9 @@
 """`egoprimo run`: the live session, from the REPL or from a script.
 
-A script is a text file of lines `[T] TEXT`: TEXT is a prompt or a slash command, T the
-session clock (simulated seconds) to send it at; a line without T comes `SCRIPT_GAP_S`
-after the previous one; a line starting with `#` is a comment. Without --duration a scripted run ends 8 s
-after its last line.
+A script is a text file of lines `T TEXT` (or `[T] TEXT`): TEXT is a prompt or a slash
+command, T the session clock (simulated seconds) to send it at; a line without T comes
+`SCRIPT_GAP_S` after the previous one; a line starting with `#` is a comment. Without
+--duration a scripted run ends 8 s after its last line.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from engine.errors import EgoPriMoError
 SCRIPT_GAP_S = 4.0
 SCRIPT_TAIL_S = 8.0
 STATUS_EVERY_S = 1.0
-_LINE = re.compile(r"^\s*(?:(\d+(?:\.\d*)?)\s+)?(.*?)\s*$")
+_LINE = re.compile(r"^\s*(?:\[?(\d+(?:\.\d*)?)\s*s?\]?\s+)?(.*?)\s*$")  # "12.5 wave", "[12.5] wave", "12.5s wave"
 
 
 class ScriptError(EgoPriMoError, ValueError):
@@ -64,7 +64,7 @@ def parse_script(path: Path) -> list[ScriptLine]:
 
 def run_command(headless: bool, source: str, mode: str, script: Path | None, duration: float | None,
                 record: Path | None, checkpoint: Path | None, steps: int | None = None) -> int:
-    from app.live_session import LiveSession, SessionConfig
+    from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
     from engine.checkpoint import shipped_checkpoint_dir
     from engine.model_process import ModelProcess
 
@@ -81,6 +81,7 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
         print("egoprimo: the browser view is not built yet (issue 9); running without it", file=sys.stderr)
     ckpt_dir = checkpoint or shipped_checkpoint_dir()
     print(f"loading {ckpt_dir} in the model's process ...", flush=True)
+    limit_malloc_arenas()  # before the model's process starts: it inherits the setting
     session = LiveSession(ModelProcess(ckpt_dir), SessionConfig(), mode=mode, source=source,
                           say=lambda text: print(f"[{session.clock_s:6.2f} s] {text}", flush=True))
     if steps is not None:

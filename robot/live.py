@@ -13,7 +13,9 @@ or turns is not stepped yet (robot.stepping plans walks of known clips; planning
 0.2-3 s, so the live loop must plan off the control thread first): the reference is moved
 so that its feet stay where they were, and the robot follows its posture in place.
 `walking_reference` turns True once the reference's feet have moved `walk_warning_m`, so
-the app can say so.
+the app can say so. The reference the motors see is also held to what the controller can
+follow in place (LiveConfig): no joint faster than 4 rad/s, the CoM at most 0.2 m below
+standing (the legs bend only that deep), the torso leaned at most 40 degrees; `speed_limited_ticks` counts the slowed ticks.
 
 The clock (`clock_s`) runs on across falls: a fall resets the simulation (whose own time
 restarts at 0), the controller and the retargeter, and `falls` counts it.
@@ -36,6 +38,8 @@ from robot.sim import SimulatedG1
 log = logging.getLogger(__name__)
 
 REFERENCE_FPS = 30.0
+LEGS = slice(0, 12)  # hips, knees, ankles of both legs in JOINT_NAMES order
+SOLVE_TIMES_KEPT = 2500  # the controller's QP solve times kept (10 s at 250 Hz)
 SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
 
 
@@ -44,6 +48,8 @@ class LiveConfig:
     ramp_in_s: float = 0.5  # from the stand pose to the reference after a (re)start
     walk_warning_m: float = 0.25  # the reference's feet this far from where they started: it walks
     max_joint_speed_rad_s: float = 4.0  # the reference the motors see moves no joint faster than this
+    max_squat_m: float = 0.2  # the CoM target goes at most this far below standing (deeper squats sank, fell)
+    max_torso_tilt_deg: float = 40.0  # the torso target leans at most this far from upright
 
 
 @dataclass
@@ -128,14 +134,23 @@ class LiveTracker:
         qd_ref = (q1 - q0) * REFERENCE_FPS
         alpha = min(1.0, (t - self._started_s) / self.config.ramp_in_s) if self.config.ramp_in_s > 0 else 1.0
         alpha = alpha * alpha * (3 - 2 * alpha)
-        q_target = self._speed_limited((1 - alpha) * self._q_stand + alpha * q_ref)
-        com_offset = np.array([0.0, 0.0, alpha * ((1 - a) * com0_z + a * com1_z - self._com_ref0[2])])
-        R_torso = blend_rotation(self._R_torso_start, R0, alpha)
+        q_target = (1 - alpha) * self._q_stand + alpha * q_ref
+        drop_m = alpha * ((1 - a) * com0_z + a * com1_z - self._com_ref0[2])
+        if drop_m < -self.config.max_squat_m:  # too deep: the legs bend only as far as the limit's depth
+            keep = self.config.max_squat_m / -drop_m
+            q_target[LEGS] = self._q_stand[LEGS] + keep * (q_target[LEGS] - self._q_stand[LEGS])
+            drop_m = -self.config.max_squat_m
+        q_target = self._speed_limited(q_target)
+        com_offset = np.array([0.0, 0.0, drop_m])
+        R_torso = _tilt_limited(blend_rotation(self._R_torso_start, R0, alpha), self.config.max_torso_tilt_deg)
         state = self.sim.observe()
         v_max = self.config.max_joint_speed_rad_s
         qd_target = np.clip(alpha * qd_ref, -v_max, v_max)
         self.controller.set_reference(q_target, qd_target, com_offset_m=com_offset, R_world_torso=R_torso)
         tau = self.controller.step(state)
+        solve_times = self.controller.stats.solve_times_s
+        if len(solve_times) > 2 * SOLVE_TIMES_KEPT:  # a live session runs for hours: keep the recent ones
+            del solve_times[:-SOLVE_TIMES_KEPT]
         report = TickReport(t, tau, q_target, reference_error=error)
         if self.controller.fall is not None:
             event = self.controller.fall
@@ -191,3 +206,17 @@ class LiveTracker:
         R_align = rot.rotation_about_z(self._yaw_sim0 - self._yaw_ref0)
         R_torso = R_align @ robot.get_T_world_frame("torso_link")[:3, :3]
         return np.asarray(frame.joint_pos, float).copy(), float(robot.com_world()[2]), R_torso
+
+
+def _tilt_limited(R_world: np.ndarray, max_tilt_deg: float) -> np.ndarray:
+    """R_world with its z axis leaned at most max_tilt_deg from the world's z (heading kept)."""
+    z = R_world[:, 2]
+    tilt = math.acos(float(np.clip(z[2], -1.0, 1.0)))
+    limit = math.radians(max_tilt_deg)
+    if tilt <= limit:
+        return R_world
+    axis = np.cross(z, [0.0, 0.0, 1.0])
+    norm = float(np.linalg.norm(axis))
+    axis = axis / norm if norm > 1e-9 else np.array([1.0, 0.0, 0.0])  # upside down: any level axis
+    back = rot.axis_angle_to_matrix(axis * (tilt - limit))  # turns z back toward upright
+    return np.asarray(back) @ R_world

@@ -149,6 +149,8 @@ def test_script_lines_times_and_errors(tmp_path):
     path.write_text("# comment\n1 wave your right hand\nsquat down\n10.5 /stop\n\n")
     lines = parse_script(path)
     assert [(x.time_s, x.text) for x in lines] == [(1.0, "wave your right hand"), (5.0, "squat down"), (10.5, "/stop")]
+    path.write_text("[2] wave\n[6.5] bow\n9s clap your hands\n")
+    assert [(x.time_s, x.text) for x in parse_script(path)] == [(2.0, "wave"), (6.5, "bow"), (9.0, "clap your hands")]
     path.write_text("5 wave\n2 squat\n")
     with pytest.raises(ScriptError, match=r"s.txt:2: time 2 s comes before the previous line's 5 s"):
         parse_script(path)

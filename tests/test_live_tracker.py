@@ -70,3 +70,40 @@ def test_bad_reference_frames_never_reach_the_motors(sim):
     assert "joint 'right_knee' is [nan nan nan] (NaN or infinite)" in report.reference_error
     assert np.abs(report.q_ref_rad - held).max() < 0.05  # the last good frame goes on
     assert tracker.falls == 0
+
+
+def test_tilt_limit_leans_back_to_the_limit_and_keeps_the_heading():
+    from engine import rotations as rot
+    from robot.live import _tilt_limited
+
+    upright_turned = np.asarray(rot.axis_angle_to_matrix(np.array([0, 0, 0.7])))
+    assert np.allclose(_tilt_limited(upright_turned, 40.0), upright_turned)
+    leaned = upright_turned @ np.asarray(rot.axis_angle_to_matrix(np.array([0, np.radians(70), 0])))
+    limited = _tilt_limited(leaned, 40.0)
+    assert np.degrees(np.arccos(limited[2, 2])) == pytest.approx(40.0, abs=1e-6)
+    heading = lambda R: np.arctan2(R[1, 0], R[0, 0])  # noqa: E731
+    assert heading(limited) == pytest.approx(heading(leaned), abs=1e-6)
+    assert np.allclose(limited.T @ limited, np.eye(3), atol=1e-9)
+
+
+def test_a_squat_deeper_than_the_robot_holds_is_followed_to_the_limit(sim):
+    pose, trans = sk.rest_pose_upright(1)
+    for shoulder, angle in ((SMPL_L_SHOULDER, -1.3), (SMPL_R_SHOULDER, 1.3)):
+        pose[0, shoulder] = [0, 0, angle]
+    standing = sk.joints_from_pose(pose, trans)[0]
+    deep = pose.copy()
+    deep[0, 1] = deep[0, 2] = [-2.0, 0, 0]  # hips flexed (SMPL x: pitch)
+    deep[0, 4] = deep[0, 5] = [2.2, 0, 0]  # knees bent
+    deep_joints = sk.joints_from_pose(deep, trans)[0]
+    deep_joints -= [0, 0, deep_joints[:, 2].min() - standing[:, 2].min()]  # soles back on the floor
+    tracker = LiveTracker(sim, config=LiveConfig(max_squat_m=0.2))
+    reference = lambda t_s: deep_joints if t_s >= 0.8 else standing  # noqa: E731
+    tracker.reset(reference)
+    com_z = []
+    while tracker.clock_s < 4.0:
+        report = tracker.tick(reference)
+        assert report.fell is None, report.fell
+        com_z.append(float(tracker.controller.robot.com_world()[2]))
+    drop_m = com_z[-1] - com_z[int(0.7 / tracker.dt_s)]
+    assert -0.3 < drop_m < -0.1, f"the CoM went {drop_m:.2f} m"  # it squats, to about the limit
+    assert tracker.falls == 0

@@ -140,7 +140,7 @@ class ModelProcess:
         self._lock = threading.Lock()
         self._process = None
         self._conn = None
-        self.calls = 0
+        self._closed = False
         self._numbers = _CallNumbers(multiprocessing.get_context("spawn").Value("q", 0, lock=False))
         self._start()
 
@@ -163,6 +163,7 @@ class ModelProcess:
 
     def close(self) -> None:
         with self._lock:
+            self._closed = True
             if self._process is None:
                 return
             try:
@@ -204,6 +205,8 @@ class ModelProcess:
 
     def _call(self, name: str, *args):
         with self._lock:
+            if self._closed:
+                raise ModelProcessError(f"{name} after close(): this model's process has ended")
             if self._process is None:
                 self._start()
             try:
@@ -216,7 +219,6 @@ class ModelProcess:
                 raise ModelProcessError(
                     f"the model process died during {name} (exit code {process.exitcode}); "
                     f"the next call starts a fresh one") from None
-            self.calls += 1
         if reply[0] == "ok":
             return reply[1]
         error = reply[1]

@@ -87,3 +87,13 @@ def test_bf16_autocast_moves_the_motion_millimetres_not_more():
     assert 0 < bf16_mm < 15 and seed_mm > 5 * bf16_mm, (bf16_mm, seed_mm)
     with pytest.raises(ModelProcessError, match="precision must be one of auto, float32, bfloat16"):
         ModelProcess(shipped_checkpoint_dir(), precision="fp8")
+
+
+def test_a_closed_model_process_refuses_calls_and_starts_nothing():
+    model = ModelProcess(shipped_checkpoint_dir())
+    pid = model.pid
+    model.close()
+    assert model.pid is None and not os.path.exists(f"/proc/{pid}")  # ended and reaped
+    with pytest.raises(ModelProcessError, match=r"generate after close\(\)"):
+        model.generate("wave", None, **OPTIONS)
+    assert model.pid is None

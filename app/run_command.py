@@ -15,6 +15,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from engine.errors import EgoPriMoError
 
 SCRIPT_GAP_S = 4.0
@@ -179,10 +181,12 @@ def _stop_after(session, duration_s: float) -> None:
 
 
 def _body_line(session) -> str:
-    """Where the SMPL body's wrists and pelvis are (m), so a log shows what the motion does."""
+    """Where the SMPL body's wrists and pelvis are (m) and how far it leans, so a log shows the motion."""
     joints = session.engine.joints_at(session.clock_s)
+    spine = joints[12] - joints[0]  # pelvis -> neck
+    lean_deg = float(np.degrees(np.arccos(np.clip(spine[2] / np.linalg.norm(spine), -1.0, 1.0))))
     return (f"body: pelvis z {joints[0, 2]:.2f}, wrists z L {joints[20, 2]:.2f} / R {joints[21, 2]:.2f} m, "
-            f"pelvis xy ({joints[0, 0]:.2f}, {joints[0, 1]:.2f})")
+            f"torso lean {lean_deg:.0f} deg, pelvis xy ({joints[0, 0]:.2f}, {joints[0, 1]:.2f})")
 
 
 def _summary(session) -> str:

@@ -422,6 +422,13 @@ class StreamingEngine:
         return plan.pose_aa[i], plan.trans[i]
 
     @property
+    def replan_due(self) -> bool:
+        """The clock has reached the next re-plan, or a prompt asked for one: a caller that
+        steps the clock itself (tests, reproducible benches) waits for that plan."""
+        with self._lock:
+            return not self._holding and (self._replan_now or self._now_s >= self._next_replan_s)
+
+    @property
     def plan(self) -> MotionPlan | None:
         with self._lock:
             return self._active

@@ -109,6 +109,7 @@ class LiveTracker:
         self._frames = {k: self._read_retargeter()}
         self._started_s = self.clock_s
         self._q_last = self._q_stand.copy()
+        self._qd_last = np.zeros_like(self._q_last)
 
     def tick(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
         """One control tick: retarget what is due, set the controller's reference, step the
@@ -131,7 +132,6 @@ class LiveTracker:
         q1, com1_z, _ = self._frames[k + 1]
         a = float(np.clip(t * REFERENCE_FPS - k, 0.0, 1.0))
         q_ref = (1 - a) * q0 + a * q1
-        qd_ref = (q1 - q0) * REFERENCE_FPS
         alpha = min(1.0, (t - self._started_s) / self.config.ramp_in_s) if self.config.ramp_in_s > 0 else 1.0
         alpha = alpha * alpha * (3 - 2 * alpha)
         q_target = (1 - alpha) * self._q_stand + alpha * q_ref
@@ -144,9 +144,7 @@ class LiveTracker:
         com_offset = np.array([0.0, 0.0, drop_m])
         R_torso = _tilt_limited(blend_rotation(self._R_torso_start, R0, alpha), self.config.max_torso_tilt_deg)
         state = self.sim.observe()
-        v_max = self.config.max_joint_speed_rad_s
-        qd_target = np.clip(alpha * qd_ref, -v_max, v_max)
-        self.controller.set_reference(q_target, qd_target, com_offset_m=com_offset, R_world_torso=R_torso)
+        self.controller.set_reference(q_target, self._qd_last, com_offset_m=com_offset, R_world_torso=R_torso)
         tau = self.controller.step(state)
         solve_times = self.controller.stats.solve_times_s
         if len(solve_times) > 2 * SOLVE_TIMES_KEPT:  # a live session runs for hours: keep the recent ones
@@ -173,6 +171,7 @@ class LiveTracker:
         if np.abs(step).max() > max_step:
             self.speed_limited_ticks += 1
             step = np.clip(step, -max_step, max_step)
+        self._qd_last = step / self.dt_s
         self._q_last = self._q_last + step
         return self._q_last
 

@@ -158,7 +158,7 @@ def test_mimic_follows_the_wearer_of_a_replayed_clip(tmp_path, model, synth_clip
             clock.t = t
             before = engine.status().replans
             engine.advance(t)
-            if t >= engine._next_replan_s:
+            if engine.replan_due:
                 engine.wait_for_plan(before, timeout_s=30)
             time.sleep(0.01)
         errors, stayed = [], []

@@ -33,7 +33,7 @@ def _run_clock(engine, t0_s, t1_s, step_s=1 / 30, wait_plans=True):
     while t < t1_s:
         before = engine.status().replans
         engine.advance(t)
-        if wait_plans and engine._replan_now or (not engine._holding and t >= engine._next_replan_s):
+        if wait_plans and engine.replan_due:
             engine.wait_for_plan(before, timeout_s=30)
         joints.append(engine.joints_at(t))
         t += step_s

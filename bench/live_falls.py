@@ -1,0 +1,70 @@
+"""Falls of the live robot, reproducibly: the live bench's prompt sequence (a new prompt
+every 5 s) through the streaming engine and the live tracker, without the wall clock
+(the model runs in this process, each re-plan is waited for), so the same run falls at
+the same moments. Prints each fall with the prompt it happened under and the
+controller's last message; a reproducer for the controller's work (issue 7).
+
+    python bench/live_falls.py --duration 150        # ~5 min on 2 cores
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--duration", type=float, default=150.0, help="simulated seconds")
+    parser.add_argument("--every", type=float, default=5.0, help="a new prompt every this many seconds")
+    args = parser.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import torch
+
+    torch.set_num_threads(1)
+    logging.disable(logging.WARNING)  # the controller's per-tick warnings; falls are printed below
+    from app.bench_live import PROMPTS
+    from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
+    from engine.model_process import InProcessModel, native_bf16
+    from engine.streaming import StreamConfig, StreamingEngine
+    from robot.live import LiveTracker
+    from robot.sim import SimulatedG1
+
+    engine = StreamingEngine(InProcessModel(load_checkpoint(shipped_checkpoint_dir()), bf16=native_bf16()),
+                             StreamConfig())
+    engine.start(0.0)
+    sim = SimulatedG1(realtime=False)
+    tracker = LiveTracker(sim)
+    tracker.reset(engine.joints_at)
+    k, next_prompt, prompt = 0, 2.0, engine.status().prompt
+    try:
+        while tracker.clock_s < args.duration:
+            t = tracker.clock_s
+            before = engine.status().replans
+            engine.advance(t)
+            if t >= next_prompt:
+                prompt = PROMPTS[k % len(PROMPTS)]
+                k += 1
+                next_prompt += args.every
+                engine.prompt(prompt)
+                engine.advance(t)
+                engine.wait_for_plan(before, 30)
+            elif engine.replan_due:
+                engine.wait_for_plan(before, 30)
+            report = tracker.tick(engine.joints_at)
+            if report.fell is not None:
+                fell = report.fell
+                print(f"fall at {t:.1f} s under {prompt!r}: {fell.reason} (trunk tilt {fell.trunk_tilt_deg:.0f} deg, "
+                      f"pelvis {fell.pelvis_height_m:.2f} m)", flush=True)
+                tracker.reset(engine.joints_at)
+    finally:
+        engine.close()
+        sim.close()
+    stats = tracker.controller.stats
+    print(f"{args.duration:g} s: {tracker.falls} falls, {stats.qp_failures} failed QP solves, "
+          f"{tracker.speed_limited_ticks} speed-limited ticks of {stats.ticks}")
+
+
+if __name__ == "__main__":
+    main()

@@ -191,7 +191,7 @@ def _body_line(session) -> str:
 
 def _summary(session) -> str:
     s = session.engine.status()
+    answered = f"{1e3 * s.prompt_to_motion_s:.0f} ms" if s.prompt_to_motion_s == s.prompt_to_motion_s else "n/a"
     return (f"ran {session.clock_s:.1f} simulated s: {s.replans} plans, re-plan median {1e3 * s.median_replan_s:.0f} ms, "
-            f"prompt-to-motion {1e3 * s.prompt_to_motion_s:.0f} ms (last prompt), falls {session.tracker.falls}, "
-            f"engine errors {s.errors}")
+            f"prompt-to-motion {answered} (last prompt), falls {session.tracker.falls}, engine errors {s.errors}")
 

@@ -223,7 +223,10 @@ class ModelProcess:
             return reply[1]
         error = reply[1]
         if isinstance(error, BaseException):
-            raise error
+            try:
+                raise error
+            finally:  # no cycle error -> traceback -> this frame -> error: it would keep the request's arrays
+                del error, reply
         raise ModelProcessError(f"{name} failed in the model process: {reply[2]}")
 
 

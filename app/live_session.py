@@ -3,9 +3,11 @@ commands that steer them. The REPL, scripted runs (and the Zenoh bridge and the 
 view) all drive a session through `LiveSession.handle(line)`.
 
 Threads: the control loop (`control`: physics, the QP, the head camera at `camera_fps`,
-the clock) runs on its own thread, paced to the wall clock; the engine plans on
-`planner` and encodes egocentric frames on `ego-encoder`; the caller's thread (the REPL)
-only sends commands and reads `status()`, so typing never blocks the simulation.
+the clock) runs on its own thread, paced to the wall clock; the engine's `planner` and
+`ego-encoder` threads send their work to the model (in its own process, given as a
+ModelProcess) and wait; a source other than the sim camera is read on `ego-source`
+(app.sources); the caller's thread (the REPL) only sends commands and reads `status()`,
+so typing never blocks the simulation.
 """
 
 from __future__ import annotations
@@ -48,9 +50,9 @@ MIMIC_NEEDS_A_WEARER = ("mimic follows a wearer's egocentric stream: start with 
 
 def limit_malloc_arenas(arenas: int = 2) -> bool:
     """Cap glibc's malloc arenas. Each thread that allocates (control, planner, encoder,
-    source) otherwise gets its own arena, and their fragmentation grew a 10-minute session
-    by 50 MB; with 2 arenas the main process grew 4 MB in 110 s instead of 18 MB. Also
-    set for the processes this one starts. False where the C library is not glibc."""
+    source) otherwise gets its own arena, and their fragmentation grew the main process
+    18 MB in 110 s of a live session; with 2 arenas, 4 MB. Also set for the processes this
+    one starts afterwards. False where the C library is not glibc."""
     os.environ.setdefault("MALLOC_ARENA_MAX", str(arenas))
     try:
         import ctypes

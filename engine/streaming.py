@@ -22,15 +22,16 @@ continue that), is the forecasting task: the last 2 s of executed motion are vis
 held, with the ego frames of those 2 s, and what follows is generated under the same
 prompt, so motion continues without a jump; the joints blend from the old plan to the
 new over `blend_s` to hide what the model's latency let drift. In `mimic` mode each
-re-plan first reconstructs the wearer's body over the buffered head poses and ego frames, then forecasts from the last
-2 s of that reconstruction: the plan is ahead of the stream by the forecast, which hides
-the pipeline's latency.
+re-plan first reconstructs the wearer's body over the buffered head poses (masked where
+the source has none) and ego frames, then forecasts from the last 2 s of that
+reconstruction: the plan is ahead of the stream by the forecast, which hides the
+pipeline's latency.
 
 The model (engine.model_process) runs in a process of its own in the live app, so the
 control loop's Python and the model's never wait for one interpreter lock; the planner
 thread here only builds requests and waits on the model. Egocentric frames are encoded
 once, when pushed, by the same model, from the buffer's own thread. The generation that
-answers a prompt covers `answer_s` (4 s) and each forecast `forecast_window_s` (6 s):
+answers a prompt covers `answer_s` (3 s) and each forecast `forecast_window_s` (5 s):
 the model computes only the frames asked for, so a shorter window is a faster answer.
 Everything the engine does is reported to subscribers (`plan_listeners`,
 `error_listeners`), which the recorder, the Zenoh bridge and the view use.
@@ -186,9 +187,9 @@ class EgoBuffer:
     encoded once, on the buffer's thread, in the order pushed), and of head poses.
 
     push_frame(t_s, image) takes (H, W, 3) uint8 RGB (`encode` turns it into features);
-    push_head(t_s, pose7) a camera
-    position (m) + quat wxyz, OpenCV axes. Frames arriving faster than the encoder keeps up
-    with are dropped (oldest first) beyond `max_pending`; `dropped` counts them."""
+    push_head(t_s, pose7) a camera position (m) + quat wxyz, OpenCV axes. Frames arriving
+    faster than the encoder keeps up with are dropped (oldest first) beyond `max_pending`;
+    `dropped` counts them."""
 
     def __init__(self, span_s: float, encode: Callable[[np.ndarray], np.ndarray], max_pending: int = 8):
         self.span_s = float(span_s)

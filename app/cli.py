@@ -49,11 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="stop after this many simulated seconds (run in real time)")
     run.add_argument("--record", type=Path, help="record the session to F.mcap")
     run.add_argument("--checkpoint", type=Path, help="model checkpoint (default: the shipped one)")
-    run.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config for real deployments (the Zenoh "
-                                                           "bridge is not built yet: ignored)")
+    run.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config for real deployments (routers, TLS, "
+                                                           "access control); default: peer on tcp/127.0.0.1:7447")
     run.add_argument("--port", type=int, default=8080, help="browser view port (default 8080; the view is not "
                                                             "built yet: ignored)")
-    run.add_argument("--robot", default="g1", help="Zenoh key prefix (default g1; not built yet: ignored)")
+    run.add_argument("--robot", default="g1", help="Zenoh key prefix: egoprimo/ROBOT/prompt, .../cmd, .../status, "
+                                                   ".../error (default g1)")
     run.add_argument("--steps", type=int, help="sampler steps per re-plan (default 5, the interactive sampler)")
 
     gen = _add(sub, "generate", help="generate, reconstruct or forecast one motion")
@@ -288,7 +289,8 @@ def main(argv: list[str] | None = None) -> int:
             return run_command(getattr(args, "headless", False), getattr(args, "source", "sim"),
                                getattr(args, "mode", "generate"), getattr(args, "script", None),
                                getattr(args, "duration", None), getattr(args, "record", None),
-                               getattr(args, "checkpoint", None), getattr(args, "steps", None))
+                               getattr(args, "checkpoint", None), getattr(args, "steps", None),
+                               getattr(args, "robot", "g1"), getattr(args, "zenoh_config", None))
         if name == "replay":
             from app.session_commands import replay_command
 

@@ -65,7 +65,8 @@ def parse_script(path: Path) -> list[ScriptLine]:
 
 
 def run_command(headless: bool, source: str, mode: str, script: Path | None, duration: float | None,
-                record: Path | None, checkpoint: Path | None, steps: int | None = None) -> int:
+                record: Path | None, checkpoint: Path | None, steps: int | None = None, robot: str = "g1",
+                zenoh_config: Path | None = None) -> int:
     from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
     from engine.checkpoint import shipped_checkpoint_dir
     from engine.model_process import ModelProcess
@@ -91,8 +92,10 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     interrupted = False
     previous = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, _interrupt)
+    bridge = None
     try:
         session.start()
+        bridge = _start_zenoh(session, robot, zenoh_config)
         if record is not None:
             session.start_recording(record)
             print(f"recording to {record}", flush=True)
@@ -111,6 +114,8 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if bridge is not None:
+            bridge.close()
         signal.signal(signal.SIGTERM, previous)
         recorded = session.recorder.path if session.recorder is not None else None
         summary = _summary(session)
@@ -119,6 +124,28 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
         if recorded is not None:
             print(f"recording written: {recorded}", flush=True)
     return 130 if interrupted else 0
+
+
+def _start_zenoh(session, robot: str, config_path: Path | None):
+    """The Zenoh bridge (app.zenoh_bridge) on loopback, or the --zenoh-config deployment; a
+    session that cannot open it runs on without it and says why."""
+    from app.zenoh_bridge import DEFAULT_LISTEN, ZenohBridge, default_config
+
+    try:
+        if config_path is not None:
+            import zenoh
+
+            config = zenoh.Config.from_file(str(config_path))
+        else:
+            config = default_config()
+        bridge = ZenohBridge(session, robot=robot, config=config)
+        bridge.start()
+    except Exception as error:  # ZenohBridgeError, or zenoh's own error for a bad config file
+        print(f"egoprimo: Zenoh is off for this session: {error}", file=sys.stderr, flush=True)
+        return None
+    where = f"--zenoh-config {config_path}" if config_path is not None else DEFAULT_LISTEN
+    print(f"zenoh: prompts on egoprimo/{robot}/prompt, commands on egoprimo/{robot}/cmd ({where})", flush=True)
+    return bridge
 
 
 def _interrupt(signum, frame) -> None:

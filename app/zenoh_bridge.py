@@ -99,8 +99,6 @@ class ZenohBridge:
         self.prefix = f"egoprimo/{robot}"
         self.config = config
         self.status_every_s = float(status_every_s)
-        self.errors_sent = 0
-        self.inputs = 0
         self._zenoh = None
         self._publishers: dict = {}
         self._subscribers: list = []
@@ -145,7 +143,6 @@ class ZenohBridge:
             else:
                 text, request_id = parse_command(data)
             answer = self.session.handle(text)
-            self.inputs += 1
             self.session.say(f"zenoh > {text[:120]}: {answer.text.splitlines()[0] if answer.text else ''}")
             if not answer.ok:
                 self._error(answer.text, key, request_id)
@@ -163,7 +160,6 @@ class ZenohBridge:
         payload = {"error": message, "key": f"{self.prefix}/{key}"}
         if request_id is not None:
             payload["id"] = request_id
-        self.errors_sent += 1
         self._put("error", payload)
 
     def _publish_status(self, request_id=None, answer: str | None = None) -> None:

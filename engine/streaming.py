@@ -348,7 +348,8 @@ class StreamingEngine:
         self._prompt_wall_s = math.nan  # perf_counter() of the last prompt
         self._prompt_to_motion_s = math.nan
         self._plans_made = 0
-        self._executed: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque()
+        self._executed: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque(
+            maxlen=int(config.buffer_s * MOTION_FPS))  # (frame, pose_aa, trans) as followed
         self._latencies: collections.deque[float] = collections.deque(maxlen=50)
         self._errors = 0
         self._cancelled = 0
@@ -372,6 +373,12 @@ class StreamingEngine:
         self._thread.start()
         return plan
 
+    def __enter__(self) -> StreamingEngine:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self) -> None:
         with self._lock:
             self._closed = True
@@ -391,12 +398,9 @@ class StreamingEngine:
                 return
             k_now = int(math.floor(self._now_s * MOTION_FPS + 1e-6))
             k_last = self._executed[-1][0] if self._executed else k_now - 1
-            for k in range(max(k_last + 1, k_now - int(self.config.buffer_s * MOTION_FPS)), k_now + 1):
+            for k in range(max(k_last + 1, k_now - self._executed.maxlen), k_now + 1):
                 i = plan.frame_index(k / MOTION_FPS)
                 self._executed.append((k, plan.pose_aa[i], plan.trans[i]))
-            keep = int(self.config.buffer_s * MOTION_FPS)
-            while len(self._executed) > keep:
-                self._executed.popleft()
             if not self._holding and self._now_s >= self._next_replan_s:
                 self._wake.notify_all()
 
@@ -539,7 +543,7 @@ class StreamingEngine:
             if plan.task == "gen":  # forecast only once the past it shows is this plan's motion
                 wait_s = max(wait_s, forecast_frames(self.model.model_config.t_max) / MOTION_FPS)
             self._next_replan_s = self._now_s + wait_s
-            if plan.task not in ("hold",):
+            if plan.task != "hold":
                 self._latencies.append(plan.latency_s)
             if plan.task == "gen" and math.isfinite(self._prompt_wall_s):
                 self._prompt_to_motion_s = time.perf_counter() - self._prompt_wall_s

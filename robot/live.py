@@ -142,7 +142,7 @@ class LiveTracker:
             drop_m = -self.config.max_squat_m
         q_target = self._speed_limited(q_target)
         com_offset = np.array([0.0, 0.0, drop_m])
-        R_torso = _tilt_limited(blend_rotation(self._R_torso_start, R0, alpha), self.config.max_torso_tilt_deg)
+        R_torso = blend_rotation(self._R_torso_start, R0, alpha)
         state = self.sim.observe()
         self.controller.set_reference(q_target, self._qd_last, com_offset_m=com_offset, R_world_torso=R_torso)
         tau = self.controller.step(state)
@@ -199,11 +199,13 @@ class LiveTracker:
         return out
 
     def _read_retargeter(self) -> tuple[np.ndarray, float, np.ndarray]:
-        """(q (29,), CoM height m, torso orientation in the sim's heading)."""
+        """(q (29,), CoM height m, torso orientation in the sim's heading, leaned at most
+        max_torso_tilt_deg): once per 30 fps frame, not per control tick."""
         frame = self.retargeter.current_frame()
         robot = self.retargeter.robot
         R_align = rot.rotation_about_z(self._yaw_sim0 - self._yaw_ref0)
-        R_torso = R_align @ robot.get_T_world_frame("torso_link")[:3, :3]
+        R_torso = _tilt_limited(R_align @ robot.get_T_world_frame("torso_link")[:3, :3],
+                                self.config.max_torso_tilt_deg)
         return np.asarray(frame.joint_pos, float).copy(), float(robot.com_world()[2]), R_torso
 
 

@@ -70,8 +70,7 @@ def test_config_is_checked():
 
 
 def test_a_prompt_changes_the_motion_within_one_replan(text_encoder):
-    engine = _engine(text_encoder)
-    try:
+    with _engine(text_encoder) as engine:
         first = engine.start(0.0)
         assert first.task == "gen" and first.prompt == "stand still"
         _run_clock(engine, 0.0, 1.0)
@@ -84,13 +83,10 @@ def test_a_prompt_changes_the_motion_within_one_replan(text_encoder):
         joints = _run_clock(engine, 1.0, 4.0)
         up = (joints[:, WRIST_R, 2] > joints[:, SHOULDER_R, 2]) & (joints[:, WRIST_L, 2] > joints[:, SHOULDER_L, 2])
         assert up.sum() >= 15, f"both wrists over the shoulders for only {up.sum()} of {len(up)} frames"
-    finally:
-        engine.close()
 
 
 def test_a_new_prompt_cancels_the_replan_it_makes_stale(text_encoder):
-    engine = _engine(text_encoder)
-    try:
+    with _engine(text_encoder) as engine:
         engine.start(0.0)
         _run_clock(engine, 0.0, 1.0)
         engine.set_steps(80)  # a slow answer: seconds of sampling
@@ -101,13 +97,10 @@ def test_a_new_prompt_cancels_the_replan_it_makes_stale(text_encoder):
         _, plan = _prompt_and_wait(engine, "raise both hands", 1.0)
         assert plan.prompt == "raise both hands" and plan.task == "gen"
         assert engine.status().cancelled >= 1  # the walk's answer was dropped in flight, not finished
-    finally:
-        engine.close()
 
 
 def test_replans_continue_without_jumps(text_encoder):
-    engine = _engine(text_encoder)
-    try:
+    with _engine(text_encoder) as engine:
         engine.start(0.0)
         _prompt_and_wait(engine, "walk forward", 0.0)
         joints = _run_clock(engine, 0.0, 6.0)
@@ -116,13 +109,10 @@ def test_replans_continue_without_jumps(text_encoder):
         step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(axis=1)  # (T-1,) fastest joint per frame, m
         assert step.max() < 0.12, f"a joint jumped {step.max():.3f} m in one frame at t={step.argmax() / 30:.2f} s"
         assert joints[-1, 0, 0] - joints[0, 0, 0] > 1.0  # and it does walk forward (+x)
-    finally:
-        engine.close()
 
 
 def test_hold_keeps_the_pose_until_the_next_prompt(text_encoder):
-    engine = _engine(text_encoder)
-    try:
+    with _engine(text_encoder) as engine:
         engine.start(0.0)
         _run_clock(engine, 0.0, 1.5)
         engine.hold()
@@ -131,16 +121,13 @@ def test_hold_keeps_the_pose_until_the_next_prompt(text_encoder):
         assert np.abs(held[-1] - held[int(0.5 * 30)]).max() < 1e-9  # after the blend: not a joint moves
         assert _prompt_and_wait(engine, "squat down", 3.5)[1].prompt == "squat down"
         assert not engine.status().holding
-    finally:
-        engine.close()
 
 
 def test_non_finite_model_output_is_reported_and_the_plan_goes_on(text_encoder):
     checkpoint = load_checkpoint(shipped_checkpoint_dir())
-    engine = _engine(text_encoder, checkpoint)
     errors = []
-    engine.error_listeners.append(errors.append)
-    try:
+    with _engine(text_encoder, checkpoint) as engine:
+        engine.error_listeners.append(errors.append)
         engine.start(0.0)
         _run_clock(engine, 0.0, 1.0)
         plan = engine.plan
@@ -157,8 +144,6 @@ def test_non_finite_model_output_is_reported_and_the_plan_goes_on(text_encoder):
         assert engine.plan.index == plan.index  # the motion goes on with the last good plan
         assert np.isfinite(engine.joints_at(2.0)).all()
         assert engine.status().errors >= 1
-    finally:
-        engine.close()
 
 
 def test_ego_buffer_encodes_each_frame_once_and_keeps_its_span():

@@ -174,10 +174,31 @@ class WindowRecord:
 
 @dataclass(frozen=True)
 class TextTable:
-    tokens: np.ndarray  # (K, L, 384)
+    tokens: np.ndarray  # (K, L, 384) MiniLM's last layer
     token_mask: np.ndarray  # (K, L) bool
     pooled: np.ndarray  # (K, 384)
     sentences: tuple[str, ...] = ()  # the K texts, in row order
+    word_tokens: np.ndarray | None = None  # (K, L, 384) its embedding layer (engine.encoders.text)
+
+    @classmethod
+    def empty(cls) -> TextTable:
+        return cls(np.zeros((0, 1, TEXT_DIM), np.float32), np.zeros((0, 1), bool), np.zeros((0, TEXT_DIM), np.float32),
+                   word_tokens=np.zeros((0, 1, TEXT_DIM), np.float32))
+
+    @classmethod
+    def from_features(cls, encoded, sentences: tuple[str, ...] = ()) -> TextTable:
+        """From engine.encoders.text.TextFeatures."""
+        return cls(encoded.tokens, encoded.token_mask, encoded.pooled, tuple(sentences), encoded.word_tokens)
+
+    def token_features(self, text_id: int, token_dim: int) -> np.ndarray:
+        """(L, token_dim) features of one text as the model reads them: the last layer (384), then the
+        embedding layer when the model takes both (token_dim 768, ModelConfig.text_word_tokens)."""
+        if token_dim == TEXT_DIM:
+            return self.tokens[text_id]
+        if token_dim != 2 * TEXT_DIM or self.word_tokens is None:
+            raise DataMixtureError(f"the model reads {token_dim} features per text token; these texts have "
+                                   f"{TEXT_DIM} (last layer){'' if self.word_tokens is None else ' and 384 (embedding layer)'}")
+        return np.concatenate((self.tokens[text_id], self.word_tokens[text_id]), axis=-1)
 
 
 @dataclass(frozen=True)
@@ -261,13 +282,12 @@ class TrainingData:
                         recs.append(window_record(mirrored, mirrored.clip, None, sentences,
                                                   f"{manifest.clip_path(entry)} (mirrored)"))
             records.append(recs)
-        texts = TextTable(np.zeros((0, 1, TEXT_DIM), np.float32), np.zeros((0, 1), bool),
-                          np.zeros((0, TEXT_DIM), np.float32))
+        texts = TextTable.empty()
         if sentences:
             text_encoder = text_encoder or _default_text_encoder(cache)
             encoders["text"] = text_encoder.name
             encoded = text_encoder.encode(list(sentences))
-            texts = TextTable(encoded.tokens, encoded.token_mask, encoded.pooled, tuple(sentences))
+            texts = TextTable.from_features(encoded, tuple(sentences))
         return cls(tuple(sources), records, texts, t_max, encoders)
 
     def normalizer(self, ego_windows_only: bool = False) -> Normalizer:
@@ -341,7 +361,7 @@ class TrainingData:
         cue = np.zeros((B, T, config.head_cue_dim), np.float32)
         image = np.zeros((B, N, IMAGE_DIM), np.float32)
         image_times = np.tile(np.arange(N, dtype=np.float32) / 10.0, (B, 1))
-        text_tokens = np.zeros((B, L, TEXT_DIM), np.float32)
+        text_tokens = np.zeros((B, L, config.text_token_dim), np.float32)
         text_mask = np.ones((B, L), bool)
         text_pooled = np.zeros((B, TEXT_DIM), np.float32)
         masks = {k: np.zeros((B, T), bool) for k in ("padding", "motion_visible", "predict", "head_visible")}
@@ -361,7 +381,7 @@ class TrainingData:
                 image_times[b, : len(times)] = times
             image_visible[b, : len(times)] = m.image_visible
             if spec.text_id is not None:
-                text_tokens[b] = self.texts.tokens[spec.text_id]
+                text_tokens[b] = self.texts.token_features(spec.text_id, config.text_token_dim)
                 text_mask[b] = self.texts.token_mask[spec.text_id]
                 text_pooled[b] = self.texts.pooled[spec.text_id]
             text_visible[b] = m.text_visible

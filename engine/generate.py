@@ -38,7 +38,6 @@ from engine.data.resample import resample_clip
 from engine.ddpm import N_STEPS, sample_ddpm
 from engine.errors import EgoPriMoError
 from engine.flow import guided_velocity, sample_euler, sample_heun
-from engine.model import TEXT_DIM
 from engine.motion import features_to_motion
 from engine.tasks import GEN_EGO_SECONDS, MOTION_FPS, TASKS, forecast_frames
 
@@ -279,13 +278,13 @@ def _visible_ego_clip(clip: Clip, task: str, t_max: int) -> Clip:
 
 def _text_table(prompt: str | None, text_encoder) -> TextTable:
     if prompt is None or not prompt.strip():
-        return TextTable(np.zeros((0, 1, TEXT_DIM), np.float32), np.zeros((0, 1), bool), np.zeros((0, TEXT_DIM), np.float32))
+        return TextTable.empty()
     if text_encoder is None:
         from engine.encoders import TextEncoder
 
         text_encoder = TextEncoder()
     encoded = text_encoder.encode([prompt.strip()])
-    return TextTable(encoded.tokens, encoded.token_mask, encoded.pooled)
+    return TextTable.from_features(encoded)
 
 
 def _padded_record(record, n: int, motion_dim: int, texts: TextTable):

@@ -83,6 +83,8 @@ class ModelConfig:
     motion_dim: int = FEATURE_DIM  # features per motion frame (egoprimo-motion-v1)
     head_cue_dim: int = HEAD_CUE_DIM  # per-frame head-pose cue (engine.motion.head_cue)
     text_dim: int = TEXT_DIM
+    # text tokens also carry MiniLM's embedding-layer features (engine.encoders.text): left vs right
+    text_word_tokens: bool = False
     image_dim: int = IMAGE_DIM
     image_grid: int = 0  # g: each image frame adds g*g grid tokens to its pooled token; 0 = pooled only
     t_max: int = 240  # motion frames per window (8 s at 30 fps)
@@ -119,6 +121,11 @@ class ModelConfig:
             raise ModelConfigError(f"ModelConfig.rope_theta must be > 1, got {self.rope_theta!r}")
 
     @property
+    def text_token_dim(self) -> int:
+        """Features per text token: MiniLM's last layer, then its embedding layer when text_word_tokens."""
+        return self.text_dim * (2 if self.text_word_tokens else 1)
+
+    @property
     def head_dim(self) -> int:
         return self.width // self.heads
 
@@ -147,10 +154,11 @@ class ModelConfig:
 
 
 PRESETS: dict[str, ModelConfig] = {
-    "tiny": ModelConfig(width=32, heads=2, n_triple_blocks=1, n_single_blocks=1),  # tests
+    "tiny": ModelConfig(width=32, heads=2, n_triple_blocks=1, n_single_blocks=1, text_word_tokens=True),  # tests
     # the CPU default; wider than the 205 motion features, so the output layer can span them all
-    "small": ModelConfig(width=256, heads=8, n_triple_blocks=2, n_single_blocks=2),
-    "paper": ModelConfig(width=1024, heads=16, n_triple_blocks=16, n_single_blocks=16),  # sec. 4.1
+    "small": ModelConfig(width=256, heads=8, n_triple_blocks=2, n_single_blocks=2, text_word_tokens=True),
+    "paper": ModelConfig(width=1024, heads=16, n_triple_blocks=16, n_single_blocks=16,  # sec. 4.1
+                         text_word_tokens=True),
 }
 
 
@@ -176,7 +184,7 @@ class Conditions:
     image_pooled: Tensor  # (B, N, 1280) one vector per ego frame, read where image_visible
     image_times_s: Tensor  # (B, N) float, seconds from the window's first frame
     image_visible: Tensor  # (B, N) bool
-    text_tokens: Tensor  # (B, L, 384) token features, read where text_visible
+    text_tokens: Tensor  # (B, L, Dt) token features (Dt = config.text_token_dim), read where text_visible
     text_token_mask: Tensor  # (B, L) bool, True on real tokens
     text_pooled: Tensor  # (B, 384) sentence embedding, read where text_visible
     text_visible: Tensor  # (B,) bool
@@ -208,7 +216,7 @@ class Conditions:
             image_pooled=torch.zeros(batch, n_images, config.image_dim, device=device),
             image_times_s=(torch.arange(n_images, device=device) / IMAGE_FPS).expand(batch, n_images).clone(),
             image_visible=torch.zeros(batch, n_images, dtype=torch.bool, device=device),
-            text_tokens=torch.zeros(batch, text_len, config.text_dim, device=device),
+            text_tokens=torch.zeros(batch, text_len, config.text_token_dim, device=device),
             text_token_mask=torch.ones(batch, text_len, dtype=torch.bool, device=device),
             text_pooled=torch.zeros(batch, config.text_dim, device=device),
             text_visible=torch.zeros(batch, dtype=torch.bool, device=device),
@@ -247,7 +255,7 @@ class Conditions:
             "padding_mask": (B, T), "motion_visible": (B, T), "motion_values": (B, T, config.motion_dim),
             "head_cue": (B, T, config.head_cue_dim), "head_visible": (B, T),
             "image_pooled": (B, N, D_img), "image_times_s": (B, N), "image_visible": (B, N),
-            "text_tokens": (B, L, config.text_dim), "text_token_mask": (B, L),
+            "text_tokens": (B, L, config.text_token_dim), "text_token_mask": (B, L),
             "text_pooled": (B, config.text_dim), "text_visible": (B,),
         }
         if Fm != config.motion_dim or T > config.t_max:
@@ -509,7 +517,7 @@ class ConditionEmbedder(nn.Module):
         self.image_slot_embed = nn.Parameter(torch.zeros(config.image_tokens_per_frame, D))
         self.image_mask_token = nn.Parameter(torch.zeros(D))
         # text stream
-        self.text_in = nn.Linear(config.text_dim, D)
+        self.text_in = nn.Linear(config.text_token_dim, D)
         self.text_mask_token = nn.Parameter(torch.zeros(D))
         # global vector
         self.time_in = nn.Sequential(nn.Linear(256, D), nn.SiLU(), nn.Linear(D, D))

@@ -32,6 +32,7 @@ import json
 import math
 import os
 import time
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -238,6 +239,33 @@ def plot_losses(log_path: Path, plot_path: Path, ylabel: str = "flow-matching lo
     return plot_path
 
 
+# ----------------------------------------------------------------------------- fine-tuning
+
+
+def can_init_from(source: ModelConfig, target: ModelConfig) -> bool:
+    """Whether a model of config `source` can start a model of config `target`: the same
+    config, or one that only adds MiniLM's embedding-layer text features (text_word_tokens)."""
+    if type(source) is not type(target):
+        return False
+    if not isinstance(source, ModelConfig):  # other model classes have no text_word_tokens
+        return source == target
+    return dataclasses.replace(source, text_word_tokens=target.text_word_tokens) == target and (
+        source.text_word_tokens <= target.text_word_tokens)
+
+
+def widened_text_input(state: dict, source: ModelConfig, target: ModelConfig) -> dict:
+    """A state dict of `source` fitted to `target` (see can_init_from): the text input projection
+    gains zero columns for the embedding-layer features, so the fine-tune starts from exactly the
+    source model's outputs and learns how much to read them."""
+    if not isinstance(source, ModelConfig) or source.text_token_dim == target.text_token_dim:
+        return state
+    state = dict(state)
+    weight = state["embed.text_in.weight"]  # (D, 384)
+    state["embed.text_in.weight"] = torch.cat(
+        (weight, weight.new_zeros(weight.shape[0], target.text_token_dim - source.text_token_dim)), dim=1)
+    return state
+
+
 # ----------------------------------------------------------------------------- train
 
 
@@ -269,11 +297,11 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
     normalizer: Normalizer | None = None
     if init is not None:
         loaded = load_checkpoint(init)
-        if loaded.model_config != model_config or type(loaded.model) is not type(model):
+        if not can_init_from(loaded.model_config, model_config) or type(loaded.model) is not type(model):
             raise CheckpointError(Path(init) / CONFIG_NAME, "model_config",
                                   f"--init has a {type(loaded.model).__name__} {loaded.model_config}, not the "
                                   f"--preset {config.preset} {config.model_class}; pass the checkpoint's preset")
-        model.load_state_dict(loaded.model.state_dict())
+        model.load_state_dict(widened_text_input(loaded.model.state_dict(), loaded.model_config, model_config))
         normalizer = loaded.normalizer  # fine-tuning keeps the statistics the weights were trained with
     if data is None:
         from engine.encoders import FeatureCache

@@ -214,6 +214,20 @@ def test_text_different_texts_differ(text_encoder):
     assert pooled[0] @ pooled[1] < 0.9
 
 
+def test_text_word_tokens_tell_left_from_right_where_the_last_layer_barely_does(text_encoder):
+    features = text_encoder.encode(["wave with your left hand", "wave with your right hand"])
+    assert features.word_tokens.shape == features.tokens.shape == (2, 32, 384)
+    assert not features.word_tokens[~features.token_mask].any()  # padded rows are zero
+    differ = np.flatnonzero(np.abs(features.word_tokens[0] - features.word_tokens[1]).sum(axis=1) > 1e-3)
+    position = int(differ[0])  # "left" / "right" ([CLS] wave with your ...)
+    assert differ.tolist() == [position] and position == 4
+
+    def cosine(a):
+        return float(a[0, position] @ a[1, position] / np.linalg.norm(a[0, position]) / np.linalg.norm(a[1, position]))
+
+    assert cosine(features.word_tokens) < 0.6 and cosine(features.tokens) > 0.85
+
+
 def test_text_batch_equals_items(text_encoder):
     batch = text_encoder.encode(TEXTS)
     lengths = batch.token_mask.sum(axis=1)

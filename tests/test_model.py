@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import pytest
@@ -10,7 +11,7 @@ from engine.model import (
 )
 
 TINY = PRESETS["tiny"]
-TINY_GRID = ModelConfig(width=32, heads=2, n_triple_blocks=1, n_single_blocks=1, image_grid=2)
+TINY_GRID = dataclasses.replace(TINY, image_grid=2)
 
 
 def randomized(model, seed=0, std=0.2):
@@ -36,7 +37,7 @@ def full_conditions(config, batch=2, n_valid=(200, 150), n_images=20, text_len=6
         head_visible=torch.rand(batch, T, generator=gen) < 0.5,
         image_pooled=torch.randn(batch, n_images, config.image_dim, generator=gen),
         image_visible=torch.rand(batch, n_images, generator=gen) < 0.5,
-        text_tokens=torch.randn(batch, text_len, config.text_dim, generator=gen),
+        text_tokens=torch.randn(batch, text_len, config.text_token_dim, generator=gen),
         text_token_mask=torch.arange(text_len).expand(batch, text_len) < 4,
         text_pooled=torch.randn(batch, config.text_dim, generator=gen),
         text_visible=torch.tensor([True, False]),
@@ -114,6 +115,9 @@ def test_visible_conditions_do_change_the_output(setup):
     }
     for field, value in changes.items():
         assert not torch.allclose(run(model, x, tau, cond.replace(**{field: value})), reference), field
+    words = cond.text_tokens.clone()
+    words[..., config.text_dim:] += 1  # MiniLM's embedding-layer half alone
+    assert config.text_word_tokens and not torch.allclose(run(model, x, tau, cond.replace(text_tokens=words)), reference)
 
 
 def test_hidden_image_features_cannot_change_the_output(setup):

@@ -19,6 +19,7 @@ from engine.generate import INTERACTIVE_SAMPLER, generate_motion
 from engine.metrics import motion_descriptors
 from engine.model import PRESETS
 from engine.skeleton import joints_from_pose
+from engine.train import can_init_from
 
 MAX_BYTES = 50 * 1024**2
 
@@ -51,7 +52,8 @@ def test_the_shipped_checkpoint_is_small_half_precision_and_documented(shipped):
     folder = shipped_checkpoint_dir()
     assert sum(p.stat().st_size for p in folder.iterdir()) < MAX_BYTES
     assert shipped.dtype == "float16" and not shipped.has_training_state
-    assert shipped.model_config == PRESETS["small"] and type(shipped.model).__name__ == "TripleStreamDiT"
+    # the small preset, or the same before it read MiniLM's embedding-layer tokens (--init widens it)
+    assert can_init_from(shipped.model_config, PRESETS["small"]) and type(shipped.model).__name__ == "TripleStreamDiT"
     assert shipped.step >= 1000
     card = (folder / "MODEL_CARD.md").read_text()
     for heading in ("## Training", "## Intended use", "## Limits", "## Licence"):

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -9,10 +11,11 @@ from engine.encoders import FeatureCache
 from engine.errors import CheckpointError
 from engine.flow import sample_euler
 from engine.metrics import mpjpe_m
-from engine.model import ModelConfig
+from engine.model import ModelConfig, TripleStreamDiT
 from engine.motion import joints_from_features
-from engine.train import TrainConfig, TrainConfigError, train
+from engine.train import TrainConfig, TrainConfigError, can_init_from, train, widened_text_input
 from test_batching import T, write_dataset
+from test_model import full_conditions, inputs, randomized
 
 # 64-frame windows keep CPU steps cheap; width 256 > 205 features, so the network can carry x_tau through
 OVERFIT = ModelConfig(width=256, heads=4, n_triple_blocks=1, n_single_blocks=1, t_max=T, max_image_frames=24)
@@ -70,6 +73,29 @@ def test_init_fine_tunes_from_a_checkpoint_and_keeps_its_statistics(tmp_path, da
     np.testing.assert_array_equal(a.normalizer.mean, b.normalizer.mean)
     with pytest.raises(CheckpointError, match=r"config.json: field 'model_config': --init has a TripleStreamDiT"):
         train(config(dataset, model=None), tmp_path / "other", init=base.checkpoint, progress=False, data=data)
+
+
+def test_init_adds_the_word_token_features_without_changing_the_model(tmp_path, dataset, data):
+    """A checkpoint trained without MiniLM's embedding-layer features starts a model that reads
+    them: the new input columns start at zero, so the outputs are the old model's exactly."""
+    words = dataclasses.replace(SMALL, text_word_tokens=True)
+    assert can_init_from(SMALL, words) and not can_init_from(words, SMALL)
+    assert not can_init_from(SMALL, dataclasses.replace(words, width=64))
+    old = randomized(TripleStreamDiT(SMALL))
+    new = TripleStreamDiT(words)
+    new.load_state_dict(widened_text_input(old.state_dict(), SMALL, words))
+    x, tau = inputs(words)
+    cond = full_conditions(words, n_valid=(T, 30), n_images=24)
+    with torch.no_grad():
+        expected = old(x, tau, cond.replace(text_tokens=cond.text_tokens[..., :SMALL.text_token_dim]))
+        assert torch.equal(new(x, tau, cond), expected)
+    base = train(config(dataset), tmp_path / "base", progress=False, data=data)
+    tuned = train(config(dataset, model=words, steps=1), tmp_path / "tuned", init=base.checkpoint, progress=False,
+                  data=data)
+    assert load_checkpoint(tuned.checkpoint).model_config == words
+    with pytest.raises(CheckpointError, match="--init has a TripleStreamDiT"):
+        train(config(dataset, model=SMALL, steps=1), tmp_path / "back", init=tuned.checkpoint, progress=False,
+              data=data)
 
 
 def test_errors_say_what_to_do(tmp_path, dataset):

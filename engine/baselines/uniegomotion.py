@@ -85,6 +85,10 @@ class UniEgoMotionConfig:
         return 0  # pooled image features only (what Conditions.check and batching ask)
 
     @property
+    def text_token_dim(self) -> int:
+        return self.text_dim  # MiniLM's last layer only (the text is ignored anyway)
+
+    @property
     def head_dim(self) -> int:
         return self.width // self.heads
 

@@ -6,6 +6,12 @@ with transformers from that path only: `local_files_only=True` and
 HF_HUB_OFFLINE=1, so nothing is downloaded. `pooled` follows the
 sentence-transformers recipe of this model: mean of the token features over the
 attention mask, then L2 normalisation.
+
+`word_tokens` are the same tokens at MiniLM's input, its embedding layer (word +
+position, normalised), before twelve layers of context blend them: there "left" and
+"right" are far apart (cosine 0.50), while at the last layer the tokens of "wave with
+your left hand" and "... right hand" that differ have cosine 0.90, and those of "turn
+left" / "turn right" 0.81. A model that must tell the sides apart reads both.
 """
 
 from __future__ import annotations
@@ -26,22 +32,24 @@ from engine.encoders.cache import FeatureCache, cached_map, content_key, file_fi
 
 FEATURE_DIM = 384
 MAX_POSITIONS = 512  # BERT position embeddings
-ENCODER_VERSION = "egoprimo-text-v1"  # bump when tokenisation or pooling changes
-_FIELDS = ("tokens", "pooled")  # what one cached text holds: (l, 384) and (384,)
+ENCODER_VERSION = "egoprimo-text-v2"  # bump when tokenisation, pooling or the stored fields change
+_FIELDS = ("tokens", "word_tokens", "pooled")  # what one cached text holds: (l, 384) twice and (384,)
 
 
 @dataclass(frozen=True)
 class TextFeatures:
     """Token and sentence features of a batch of texts.
 
-    tokens:     (B, L, 384) float32, L = max_length; zero where token_mask is False.
-    token_mask: (B, L) bool, True on real tokens ([CLS] text [SEP]).
-    pooled:     (B, 384) float32, unit-norm sentence embeddings.
+    tokens:      (B, L, 384) float32, L = max_length; zero where token_mask is False.
+    word_tokens: (B, L, 384) float32, the same tokens at MiniLM's embedding layer (see the module doc).
+    token_mask:  (B, L) bool, True on real tokens ([CLS] text [SEP]).
+    pooled:      (B, 384) float32, unit-norm sentence embeddings.
     """
 
     tokens: np.ndarray  # (B, L, 384)
     token_mask: np.ndarray  # (B, L)
     pooled: np.ndarray  # (B, 384)
+    word_tokens: np.ndarray  # (B, L, 384)
 
     def __len__(self) -> int:
         return len(self.pooled)
@@ -146,23 +154,26 @@ class TextEncoder:
                 return_tensors="pt",
             ).to(self.config.device)
             with torch.no_grad():
-                tokens = self.model(**batch).last_hidden_state  # (B, l_max, 384)
+                hidden = self.model(**batch, output_hidden_states=True).hidden_states
+            tokens, words = hidden[-1], hidden[0]  # (B, l_max, 384): last layer, embedding layer
             mask = batch["attention_mask"].bool()  # (B, l_max)
             pooled = _mean_pool_normalised(tokens, mask).cpu().numpy()  # (B, 384)
-            tokens, lengths = tokens.cpu().numpy(), mask.sum(dim=1).tolist()
-            items += [{"tokens": tokens[i, :n], "pooled": pooled[i]} for i, n in enumerate(lengths)]
+            tokens, words, lengths = tokens.cpu().numpy(), words.cpu().numpy(), mask.sum(dim=1).tolist()
+            items += [{"tokens": tokens[i, :n], "word_tokens": words[i, :n], "pooled": pooled[i]}
+                      for i, n in enumerate(lengths)]
         return items
 
     def _assemble(self, items: list[dict[str, np.ndarray]]) -> TextFeatures:
         """Pad per-text tokens to max_length and stack."""
         size = (len(items), self.config.max_length)
         tokens = np.zeros((*size, FEATURE_DIM), np.float32)  # (B, L, 384)
+        words = np.zeros((*size, FEATURE_DIM), np.float32)  # (B, L, 384)
         mask = np.zeros(size, bool)  # (B, L)
         for i, item in enumerate(items):
             n = len(item["tokens"])
-            tokens[i, :n], mask[i, :n] = item["tokens"], True
+            tokens[i, :n], words[i, :n], mask[i, :n] = item["tokens"], item["word_tokens"], True
         pooled = stack_field(items, "pooled", (FEATURE_DIM,))  # (B, 384)
-        return TextFeatures(tokens=tokens, token_mask=mask, pooled=pooled)
+        return TextFeatures(tokens=tokens, token_mask=mask, pooled=pooled, word_tokens=words)
 
 
 def _mean_pool_normalised(tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -173,7 +173,13 @@ def bench_live_session(repeats: int, duration_s: float | None = None) -> dict[st
     return bench_live(duration_s or (15.0 if repeats < 15 else 60.0))
 
 
-SECTIONS = ("motion", "model", "synth", "encoders", "robot", "control", "quality", "live")
+def bench_remote_session(repeats: int) -> dict[str, float]:
+    from app.bench_remote import bench_remote
+
+    return bench_remote(15.0 if repeats < 15 else 40.0)
+
+
+SECTIONS = ("motion", "model", "synth", "encoders", "robot", "control", "quality", "live", "remote")
 
 
 def run_benchmarks(quick: bool = False, out: Path | None = None, only: tuple[str, ...] = (),
@@ -196,7 +202,7 @@ def run_benchmarks(quick: bool = False, out: Path | None = None, only: tuple[str
     sections = (("motion", bench_motion), ("model", bench_model), ("synth", bench_synth),
                 ("encoders", bench_encoders), ("robot", bench_robot), ("control", bench_control),
                 ("quality", bench_quality_vs_steps),
-                ("live", lambda r: bench_live_session(r, live_duration_s)))
+                ("live", lambda r: bench_live_session(r, live_duration_s)), ("remote", bench_remote_session))
     for name, bench in sections:
         if only and name not in only:
             continue

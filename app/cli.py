@@ -34,9 +34,10 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    run = _add(sub, "run", help="the live app: REPL + simulated G1 + streaming engine (the default command; "
-                                "browser view and Zenoh come next)")
-    run.add_argument("--headless", action="store_true", help="no browser view")
+    run = _add(sub, "run", help="the live app: REPL + simulated G1 + streaming engine + browser view + Zenoh "
+                                "(the default command)")
+    run.add_argument("--headless", action="store_true", help="no browser view (the REPL, the simulation and "
+                                                             "Zenoh still run)")
     run.add_argument("--source", default="sim",
                      help="egocentric input: sim (the robot's head camera, default) | replay:F.npz (a clip) | "
                           "replay:F.mcap (a recorded session) | video:F | webcam[:N]; replays loop in real time")
@@ -51,8 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--checkpoint", type=Path, help="model checkpoint (default: the shipped one)")
     run.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config for real deployments (routers, TLS, "
                                                            "access control); default: peer on tcp/127.0.0.1:7447")
-    run.add_argument("--port", type=int, default=8080, help="browser view port (default 8080; the view is not "
-                                                            "built yet: ignored)")
+    run.add_argument("--port", type=int, default=8080, help="browser view port on 127.0.0.1 (default 8080; the "
+                                                            "next free one if it is taken)")
     run.add_argument("--robot", default="g1", help="Zenoh key prefix: egoprimo/ROBOT/prompt, .../cmd, .../status, "
                                                    ".../error (default g1)")
     run.add_argument("--steps", type=int, help="sampler steps per re-plan (default 5, the interactive sampler)")
@@ -245,20 +246,27 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--push", type=float, metavar="N",
                     help="push the pelvis forward with N newtons for 0.2 s at t = 1 s")
 
-    rp = _add(sub, "replay", help="replay a recorded session")
+    rp = _add(sub, "replay", help="replay a recorded session: a timeline in the browser view, or re-simulated "
+                                  "with --headless")
     rp.add_argument("mcap", type=Path, help="recorded session (.mcap)")
-    rp.add_argument("--headless", action="store_true", help="no browser view")
-    rp.add_argument("--fast", action="store_true", help="simulate as fast as the CPU allows, not in real time")
+    rp.add_argument("--headless", action="store_true",
+                    help="no browser view: re-simulate the recorded motion on a fresh G1 and print how it went")
+    rp.add_argument("--fast", action="store_true", help="with --headless: simulate as fast as the CPU allows")
+    rp.add_argument("--port", type=int, default=8080, help="browser view port on 127.0.0.1 (default 8080)")
+    rp.add_argument("--duration", type=float, help="serve the view this many seconds, then exit (default: "
+                                                   "until Ctrl-C)")
     ex = _add(sub, "export", help="export a recorded session")
     ex.add_argument("mcap", type=Path, help="recorded session (.mcap)")
     ex.add_argument("--bvh", type=Path, help="write the session's SMPL motion as BVH")
     ex.add_argument("--csv", type=Path, help="write the robot's trajectory as CSV")
 
-    bench = _add(sub, "bench", help="benchmarks: kinematics, model, encoders, robot, the live app")
+    bench = _add(sub, "bench", help="benchmarks: kinematics, model, encoders, robot, the live app, Zenoh and the "
+                                    "browser view")
     bench.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
     bench.add_argument("--out", type=Path, help="also write the results as JSON here")
     bench.add_argument("--only", default="", help="comma-separated sections: motion, model, synth, encoders, robot, "
-                                                  "control, quality, live (default: all)")
+                                                  "control, quality, live, remote (Zenoh prompt-to-motion and "
+                                                  "the view's update rate with a headless Chromium; default: all)")
     bench.add_argument("--live-duration", type=float, help="simulated seconds of the live session (default 60; "
                                                            "15 with --quick; the 10-minute memory run is 600)")
     return parser
@@ -290,11 +298,13 @@ def main(argv: list[str] | None = None) -> int:
                                getattr(args, "mode", "generate"), getattr(args, "script", None),
                                getattr(args, "duration", None), getattr(args, "record", None),
                                getattr(args, "checkpoint", None), getattr(args, "steps", None),
-                               getattr(args, "robot", "g1"), getattr(args, "zenoh_config", None))
+                               getattr(args, "robot", "g1"), getattr(args, "zenoh_config", None),
+                               getattr(args, "port", 8080))
         if name == "replay":
             from app.session_commands import replay_command
 
-            return replay_command(args.mcap, args.headless, realtime=not args.fast)
+            return replay_command(args.mcap, args.headless, realtime=not args.fast, port=args.port,
+                                  duration_s=args.duration)
         if name == "export":
             from app.session_commands import export_command
 

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from app.sources import SourceFeeder, open_source, parse_source
 from engine.errors import EgoPriMoError
 from engine.model_process import PlanningModel
@@ -73,6 +75,29 @@ class SessionConfig:
     camera_size_px: int = 128  # square; the synthetic world's ego frames are 128 x 128
     realtime: bool = True  # pace the simulation to the wall clock
     stream: StreamConfig = field(default_factory=StreamConfig)
+    # the clock waits for every re-plan it starts (and does not keep to the wall clock): a seeded
+    # session then moves exactly the same way whatever the timing of its threads (tests, benches)
+    lockstep: bool = False
+
+
+@dataclass(frozen=True)
+class LiveFrame:
+    """What the session looks like at one moment, taken by the control loop every
+    1 / FRAME_FPS simulated seconds (the view and the Zenoh bridge read `latest_frame`).
+    World frame, m; MuJoCo's bodies in the model's order."""
+
+    time_s: float
+    base_pos_m: np.ndarray  # (3,) the pelvis
+    base_quat_wxyz: np.ndarray  # (4,)
+    body_pos_m: np.ndarray  # (nbody, 3) every MuJoCo body (the robot's and the scene's)
+    body_quat_wxyz: np.ndarray  # (nbody, 4)
+    joint_pos_rad: np.ndarray  # (29,) the G1's joints, robot.g1.JOINT_NAMES order
+    reference_joints_m: np.ndarray  # (24, 3) the SMPL body the robot tracks, at time_s
+    fallen: bool  # the tracker saw a fall on this tick (the robot restarts standing)
+    falls: int
+
+
+FRAME_FPS = 30.0
 
 
 @dataclass
@@ -97,7 +122,8 @@ class LiveSession:
             self.source_spec = parse_source(source)
             if mode == "mimic" and self.source_spec.kind == "sim":
                 raise CommandError(MIMIC_NEEDS_A_WEARER)
-            stream = None if self.source_spec.kind == "sim" else open_source(self.source_spec, config.camera_size_px)
+            stream = None if self.source_spec.kind in ("sim", "zenoh") else open_source(self.source_spec,
+                                                                                        config.camera_size_px)
         except EgoPriMoError:
             model.close()
             raise
@@ -107,12 +133,14 @@ class LiveSession:
         # the model's; one render thread keeps it on the control loop's core (an explicit setting wins)
         os.environ.setdefault("LP_NUM_THREADS", "1")
         limit_malloc_arenas()
-        self.sim = SimulatedG1(realtime=config.realtime)
+        self.sim = SimulatedG1(realtime=config.realtime and not config.lockstep)
         self.tracker = LiveTracker(self.sim)
         self.engine = StreamingEngine(model, config.stream, mode=mode)  # owns the model from here
         self.engine.error_listeners.append(lambda message: self.say(f"engine: {message}"))
         self.feeder = None if stream is None else SourceFeeder(stream, self.engine.ego, lambda: self.clock_s,
                                                                  self._source_frame, self.say)
+        self.pushed_frames = 0  # frames that came in through push_ego_frame (--source zenoh)
+        self.pushed_poses = 0
         self.recorder = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -121,17 +149,32 @@ class LiveSession:
         self._ticks: deque[tuple[float, float]] = deque(maxlen=2000)  # (wall s, clock s)
         self._next_camera_s = 0.0
         self._next_record_s = 0.0
+        self._next_frame_s = 0.0
+        self.latest_frame: LiveFrame | None = None  # replaced (never changed) FRAME_FPS times a simulated second
+        self.latest_ego: tuple[float, np.ndarray] | None = None  # (time s, (H, W, 3) uint8) the last ego frame
         self.ticks = 0
         self.walk_warned = False
 
     # -- life cycle
-    def start(self) -> None:
+    def start(self, threaded: bool = True) -> None:
+        """The first plan, then the control loop on its thread; threaded=False leaves the
+        stepping to the caller (`step_until`: tests and benches that drive the clock)."""
         self.engine.start(0.0)
         self.tracker.reset(self.engine.joints_at)
         if self.feeder is not None:
             self.feeder.start()
-        self._thread = threading.Thread(target=self._control_loop, name="control", daemon=True)
-        self._thread.start()
+        if threaded:
+            self._thread = threading.Thread(target=self._control_loop, name="control", daemon=True)
+            self._thread.start()
+
+    def step_until(self, clock_s: float) -> None:
+        """Run the control loop in the caller's thread until the session clock reaches clock_s
+        (a session started with threaded=False)."""
+        if self._thread is not None:
+            raise CommandError("this session's control loop runs on its own thread; step_until is for a session "
+                               "started with threaded=False")
+        while self.clock_s < clock_s:
+            self._tick()
 
     def close(self) -> None:
         self._stop.set()
@@ -213,7 +256,7 @@ class LiveSession:
         if verb == "/mode":
             if not arg:
                 return Answer(f"mode: {self.engine.mode} (choose from {', '.join(MODES)})")
-            if arg == "mimic" and self.feeder is None:
+            if arg == "mimic" and self.source_spec.kind == "sim":
                 raise CommandError(MIMIC_NEEDS_A_WEARER)
             self.engine.set_mode(arg)
             return Answer(f"mode: {arg}")
@@ -221,6 +264,9 @@ class LiveSession:
             if arg and arg != self.source:
                 raise CommandError(f"this session's source is {self.source!r}; start `egoprimo run --source {arg}` "
                                    "to use another")
+            if self.source_spec.kind == "zenoh":
+                return Answer(f"source: zenoh ({self.pushed_frames} frames and {self.pushed_poses} head poses in "
+                              "on egoprimo/<robot>/ego/frame and .../ego/pose)")
             if self.feeder is None:
                 return Answer(f"source: {self.source} (the robot's head camera, {self.config.camera_fps:g} fps)")
             head = "with head poses" if self.feeder.stream.has_head_pose else "no head poses (masked)"
@@ -283,7 +329,48 @@ class LiveSession:
             parts.append(f"recording {self.recorder.path.name}")
         return " | ".join(parts)
 
+    # -- an egocentric stream pushed from outside (--source zenoh)
+    def push_ego_frame(self, image: np.ndarray) -> float:
+        """An egocentric frame ((H, W, 3) uint8 RGB) arriving now: square-cropped to the camera
+        size and put in the buffer at the session clock; its time (s). StreamError if it is
+        not an image, CommandError if this session reads another source."""
+        from app.sources import square
+
+        self._check_pushed_source("frames")
+        image = np.asarray(image)
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or min(image.shape[:2]) < 8:
+            raise StreamError(f"an egocentric frame is (H, W, 3) uint8 RGB, at least 8 x 8, got {image.shape} "
+                              f"{image.dtype}")
+        t = self.clock_s
+        image = square(image, self.config.camera_size_px)
+        self.engine.ego.push_frame(t, image)
+        self.pushed_frames += 1
+        self._source_frame(t, image, None)
+        return t
+
+    def push_ego_pose(self, pose7: np.ndarray) -> float:
+        """The egocentric camera's pose now (position m + quat wxyz, world, z up); its time (s)."""
+        self._check_pushed_source("head poses")
+        t = self.clock_s
+        self.engine.ego.push_head(t, pose7)
+        self.pushed_poses += 1
+        return t
+
+    def _check_pushed_source(self, what: str) -> None:
+        if self.source_spec.kind != "zenoh":
+            raise CommandError(f"this session's egocentric source is {self.source}; it takes {what} from outside "
+                               "only when started with `egoprimo run --source zenoh`")
+
+    def _frame(self, t: float, fallen: bool) -> LiveFrame:
+        data, state = self.sim.data, self.sim.observe()
+        return LiveFrame(time_s=t, base_pos_m=state.base_pos_m.copy(), base_quat_wxyz=state.base_quat_wxyz.copy(),
+                         body_pos_m=data.xpos.copy(), body_quat_wxyz=data.xquat.copy(),
+                         joint_pos_rad=state.joint_pos_rad.copy(),
+                         reference_joints_m=np.asarray(self.engine.joints_at(t), np.float64).copy(),
+                         fallen=fallen, falls=self.tracker.falls)
+
     def _source_frame(self, t_s, image, pose7) -> None:
+        self.latest_ego = (t_s, image)
         recorder = self.recorder
         if recorder is not None:
             recorder.ego_frame(t_s, image, pose7)
@@ -292,12 +379,6 @@ class LiveSession:
     def _control_loop(self) -> None:
         try:
             while not self._stop.is_set():
-                if self._reset_requested.is_set():
-                    self._reset_requested.clear()
-                    self.engine.reset(self.clock_s)
-                    self.tracker.reset(self.engine.joints_at)
-                    self._next_camera_s = self.clock_s
-                    self.say("reset: standing, idle prompt")
                 self._tick()
         except BaseException as error:  # the loop's death must be visible, not silent
             self._failed = error
@@ -307,13 +388,24 @@ class LiveSession:
             self.sim.close()
 
     def _tick(self) -> None:
+        if self._reset_requested.is_set():
+            self._reset_requested.clear()
+            self.engine.reset(self.clock_s)
+            self.tracker.reset(self.engine.joints_at)
+            self._next_camera_s = self.clock_s
+            self.say("reset: standing, idle prompt")
         t = self.clock_s
         self.engine.advance(t)
-        if self.feeder is None and t >= self._next_camera_s - 1e-9:
+        if self.config.lockstep:
+            self.engine.wait_idle()
+        if self.source_spec.kind == "sim" and t >= self._next_camera_s - 1e-9:
             size = self.config.camera_size_px
             image = self.sim.render_head_camera(size, size)
             pose7 = self.sim.head_camera_pose()
             self.engine.ego.push_frame(t, image)
+            if self.config.lockstep:  # every frame is encoded before a re-plan can read the buffer
+                self.engine.ego.wait_idle()
+            self.latest_ego = (t, image)
             if self.recorder is not None:
                 self.recorder.ego_frame(t, image, pose7)
             self._next_camera_s += 1.0 / self.config.camera_fps
@@ -323,6 +415,9 @@ class LiveSession:
         if report.fell is not None:
             self.say(f"fall at t={report.fell.time_s:.1f} s ({report.fell.reason}); the robot restarts standing")
             self.tracker.reset(self.engine.joints_at)
+        if t >= self._next_frame_s - 1e-9 or report.fell is not None:
+            self.latest_frame = self._frame(t, fallen=report.fell is not None)
+            self._next_frame_s = max(self._next_frame_s + 1.0 / FRAME_FPS, t - 0.1)
         if self.tracker.walking_reference and not self.walk_warned:
             self.walk_warned = True
             self.say("the motion walks; the live loop keeps the feet planted (stepping runs in "

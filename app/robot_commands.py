@@ -41,8 +41,8 @@ def play_command(csv: Path, video: Path | None, source: Path | None) -> int:
     from robot.video import render_robot_video
 
     if video is None:
-        print("egoprimo robot play: give --video F.mp4; the live browser view is not built yet "
-              "(it comes with `egoprimo` itself)", file=sys.stderr)
+        print("egoprimo robot play: give --video F.mp4 (the browser view shows the live app, `egoprimo`, and "
+              "recorded sessions, `egoprimo replay F.mcap`)", file=sys.stderr)
         return 2
     motion = read_robot_csv(csv)
     joints, scene = None, None
@@ -84,7 +84,8 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
     reference = Retargeter(fps=clip.fps).retarget_clip(joints, clip.fps,
                                                        interactions=contact_interactions(joints, clip.scene, clip.fps))
     if not headless:
-        print("egoprimo robot track: the live browser view is not built yet; running headless", file=sys.stderr)
+        print("egoprimo robot track: runs headless (the browser view shows the live app, `egoprimo`; --video F.mp4 "
+              "shows this run)", file=sys.stderr)
     print("controller: placo whole-body dynamics QP, 250 Hz; a reference that walks is followed by stepping "
           "(placo footsteps + walk pattern), otherwise the feet stay planted")
     sim = SimulatedG1(realtime=False)

@@ -66,7 +66,7 @@ def parse_script(path: Path) -> list[ScriptLine]:
 
 def run_command(headless: bool, source: str, mode: str, script: Path | None, duration: float | None,
                 record: Path | None, checkpoint: Path | None, steps: int | None = None, robot: str = "g1",
-                zenoh_config: Path | None = None) -> int:
+                zenoh_config: Path | None = None, port: int = 8080) -> int:
     from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
     from engine.checkpoint import shipped_checkpoint_dir
     from engine.model_process import ModelProcess
@@ -80,8 +80,6 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     if duration is not None and not duration > 0:
         raise EgoPriMoError(f"--duration must be > 0 simulated seconds, got {duration}")
     lines = parse_script(script) if script is not None else None
-    if not headless:
-        print("egoprimo: the browser view is not built yet (issue 9); running without it", file=sys.stderr)
     ckpt_dir = checkpoint or shipped_checkpoint_dir()
     print(f"loading {ckpt_dir} in the model's process ...", flush=True)
     limit_malloc_arenas()  # before the model's process starts: it inherits the setting
@@ -92,10 +90,13 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     interrupted = False
     previous = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, _interrupt)
-    bridge = None
+    bridge = view = None
     try:
         session.start()
-        bridge = _start_zenoh(session, robot, zenoh_config)
+        bridge = _start_zenoh(session, robot, zenoh_config, ckpt_dir)
+        if bridge is None and session.source_spec.kind == "zenoh":
+            raise EgoPriMoError("--source zenoh takes its frames from the Zenoh bridge, which could not open (above)")
+        view = None if headless else _start_view(session, port)
         if record is not None:
             session.start_recording(record)
             print(f"recording to {record}", flush=True)
@@ -114,6 +115,8 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if view is not None:
+            view.close()
         if bridge is not None:
             bridge.close()
         signal.signal(signal.SIGTERM, previous)
@@ -126,7 +129,7 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     return 130 if interrupted else 0
 
 
-def _start_zenoh(session, robot: str, config_path: Path | None):
+def _start_zenoh(session, robot: str, config_path: Path | None, checkpoint: Path):
     """The Zenoh bridge (app.zenoh_bridge) on loopback, or the --zenoh-config deployment; a
     session that cannot open it runs on without it and says why."""
     from app.zenoh_bridge import DEFAULT_LISTEN, ZenohBridge, default_config
@@ -138,7 +141,7 @@ def _start_zenoh(session, robot: str, config_path: Path | None):
             config = zenoh.Config.from_file(str(config_path))
         else:
             config = default_config()
-        bridge = ZenohBridge(session, robot=robot, config=config)
+        bridge = ZenohBridge(session, robot=robot, config=config, checkpoint=str(checkpoint))
         bridge.start()
     except Exception as error:  # ZenohBridgeError, or zenoh's own error for a bad config file
         print(f"egoprimo: Zenoh is off for this session: {error}", file=sys.stderr, flush=True)
@@ -146,6 +149,21 @@ def _start_zenoh(session, robot: str, config_path: Path | None):
     where = f"--zenoh-config {config_path}" if config_path is not None else DEFAULT_LISTEN
     print(f"zenoh: prompts on egoprimo/{robot}/prompt, commands on egoprimo/{robot}/cmd ({where})", flush=True)
     return bridge
+
+
+def _start_view(session, port: int):
+    """The browser view (app.view) on loopback; a session that cannot serve it runs on without it."""
+    from app.view import BrowserView
+
+    view = BrowserView(session, port=port)
+    try:
+        view.start()
+    except Exception as error:  # ViewError (the port is taken), or viser's own
+        print(f"egoprimo: no browser view this session: {error}", file=sys.stderr, flush=True)
+        return None
+    print(f"view: {view.url} (open it in a browser: the robot, the SMPL body, the head camera, a prompt box)",
+          flush=True)
+    return view
 
 
 def _interrupt(signum, frame) -> None:

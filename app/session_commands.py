@@ -1,13 +1,17 @@
 """`egoprimo replay` and `egoprimo export`: what a recorded session holds, played back or converted.
 
-replay re-simulates the recorded SMPL motion on a fresh simulated G1 (the same online
-retargeting and whole-body QP as the live run, not the model), printing the recorded
-commands at their times and, at the end, how well the robot followed and whether it fell.
-A recording cut short (a killed run) plays up to its last complete message.
+replay shows the recording in the browser view (app.view.ReplayView): the recorded robot
+and SMPL body on a timeline to scrub and play, with the head camera's frames and the
+commands of the time, until Ctrl-C. `replay --headless` re-simulates the recorded SMPL
+motion on a fresh simulated G1 instead (the same online retargeting and whole-body QP as
+the live run, not the model), printing the recorded commands at their times and, at the
+end, how well the robot followed and whether it fell. A recording cut short (a killed
+run) plays up to its last complete message.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -28,18 +32,39 @@ def _recorded_reference(times: np.ndarray, joints: np.ndarray):
     return joints_at
 
 
-def replay_command(path: Path, headless: bool = True, realtime: bool = True) -> int:
-    from robot.live import LiveTracker
-    from robot.sim import SimulatedG1
-
+def replay_command(path: Path, headless: bool = True, realtime: bool = True, port: int = 8080,
+                   duration_s: float | None = None) -> int:
     recording = read_recording(path)
-    if not headless:
-        print("egoprimo replay: the browser view is not built yet (issue 9); replaying headless")
     times, joints = recording.followed_joints()
     info = recording.topic("/session")[0][1]
     print(f"{path}: {recording.duration_s:.2f} s recorded, mode {info.get('mode')}, source {info.get('source')}, "
           f"{len(times)} motion frames, {len(recording.topic('/ego/image'))} ego frames"
           + ("" if recording.complete else f"; {recording.problem}"))
+    if not headless:
+        return _replay_in_browser(recording, port, duration_s)
+    return _resimulate(recording, times, joints, realtime)
+
+
+def _replay_in_browser(recording, port: int, duration_s: float | None) -> int:
+    from app.view import ReplayView
+
+    view = ReplayView(recording, port=port)
+    view.start()
+    print(f"view: {view.url} (a timeline of the recording: drag the time slider, or Play); Ctrl-C ends", flush=True)
+    view.play()
+    try:
+        time.sleep(duration_s) if duration_s is not None else threading.Event().wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        view.close()
+    return 0
+
+
+def _resimulate(recording, times: np.ndarray, joints: np.ndarray, realtime: bool) -> int:
+    from robot.live import LiveTracker
+    from robot.sim import SimulatedG1
+
     commands = list(recording.topic("/command"))
     reference = _recorded_reference(times, joints)
     sim = SimulatedG1(realtime=realtime)

@@ -5,9 +5,10 @@
     replay:F.mcap    a recorded session's /ego/image and /ego/pose, in real time
     video:F          a video file through OpenCV, in real time (no head pose: the model masks it)
     webcam[:N]       camera N (default 0) through OpenCV (no head pose)
-    (zenoh comes with the Zenoh bridge)
+    zenoh            frames (JPEG) and head poses (JSON) put on egoprimo/<robot>/ego/frame and
+                     .../ego/pose by another program (app.zenoh_bridge): external glasses, a camera
 
-A replayed source loops at its end. Every source but `sim` is read by a `SourceFeeder`
+A replayed source loops at its end. Every source but `sim` and `zenoh` is read by a `SourceFeeder`
 thread that pushes each frame into the engine's egocentric buffer when the session
 clock reaches its time, so reading and decoding never hold up the control loop. Frames
 are centre-cropped square and resized to the session's camera size (the synthetic
@@ -33,7 +34,7 @@ from engine.errors import EgoPriMoError
 
 log = logging.getLogger(__name__)
 
-SOURCE_FORMS = "sim, replay:F.npz (a clip), replay:F.mcap (a recorded session), video:F or webcam[:N]"
+SOURCE_FORMS = "sim, replay:F.npz (a clip), replay:F.mcap (a recorded session), video:F, webcam[:N] or zenoh"
 REPLAY_FPS = 10.0  # egocentric frames per second pushed (the model's)
 
 
@@ -43,12 +44,12 @@ class SourceError(EgoPriMoError, ValueError):
 
 @dataclass(frozen=True)
 class SourceSpec:
-    kind: str  # "sim", "clip", "recording", "video" or "webcam"
+    kind: str  # "sim", "clip", "recording", "video", "webcam" or "zenoh"
     target: str = ""  # the file, or the camera index
 
     def __str__(self) -> str:
-        if self.kind == "sim":
-            return "sim"
+        if self.kind in ("sim", "zenoh"):
+            return self.kind
         if self.kind == "webcam":
             return f"webcam:{self.target}"
         return f"{'video' if self.kind == 'video' else 'replay'}:{self.target}"
@@ -58,8 +59,8 @@ def parse_source(text: str) -> SourceSpec:
     """`--source` as typed -> SourceSpec; a file that is not there fails here."""
     text = (text or "").strip()
     kind, _, target = text.partition(":")
-    if text == "sim":
-        return SourceSpec("sim")
+    if text in ("sim", "zenoh"):
+        return SourceSpec(text)
     if kind == "webcam":
         index = target or "0"
         if not index.isdigit():
@@ -77,8 +78,6 @@ def parse_source(text: str) -> SourceSpec:
             return SourceSpec("recording", str(path))
         raise SourceError(f"--source {text}: replay takes a clip (.npz) or a recorded session (.mcap), "
                           f"got {path.suffix or 'no extension'}")
-    if kind == "zenoh":
-        raise SourceError("--source zenoh comes with the Zenoh bridge (not built yet); use " + SOURCE_FORMS)
     raise SourceError(f"unknown source {text!r}; use {SOURCE_FORMS}")
 
 
@@ -110,7 +109,8 @@ def open_source(spec: SourceSpec, size_px: int = 128) -> EgoStream:
         return _recording_stream(Path(spec.target), size_px)
     if spec.kind in ("video", "webcam"):
         return _video_stream(spec, size_px)
-    raise SourceError(f"the {spec.kind} source is not opened as a stream (the session renders it)")
+    raise SourceError(f"the {spec.kind} source is not opened as a stream (the session renders it, or the Zenoh "
+                      "bridge pushes it)")
 
 
 def square(image: np.ndarray, size_px: int) -> np.ndarray:

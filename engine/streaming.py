@@ -348,6 +348,7 @@ class StreamingEngine:
         self._prompt_wall_s = math.nan  # perf_counter() of the last prompt
         self._prompt_to_motion_s = math.nan
         self._plans_made = 0
+        self._in_flight = False  # the planner is making a plan (wait_idle)
         self._executed: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque(
             maxlen=int(config.buffer_s * MOTION_FPS))  # (frame, pose_aa, trans) as followed
         self._latencies: collections.deque[float] = collections.deque(maxlen=50)
@@ -507,6 +508,19 @@ class StreamingEngine:
                 errors=self._errors, cancelled=self._cancelled, last_error=self._last_error,
                 prompt_to_motion_s=self._prompt_to_motion_s)
 
+    def wait_idle(self, timeout_s: float = 60.0) -> bool:
+        """Block until no re-plan is due or in flight (False on timeout). A caller that steps
+        the clock itself and waits here at every step (a lockstep session) gets every plan
+        at the same clock time, run after run: what it does is then repeatable."""
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while self._in_flight or (not self._holding and (self._replan_now or self._now_s >= self._next_replan_s)):
+                left = deadline - time.monotonic()
+                if left <= 0 or self._closed:
+                    return False
+                self._wake.wait(min(left, 0.1))
+            return True
+
     def wait_for_plan(self, after_index: int, timeout_s: float = 30.0) -> MotionPlan | None:
         """Block until a plan with index > after_index is active (tests, scripted runs)."""
         deadline = time.monotonic() + timeout_s
@@ -576,32 +590,42 @@ class StreamingEngine:
                     return
                 self._replan_now = False
                 request = self._request()
+                self._in_flight = True
             try:
-                plan = self._replan(request)
-            except StreamWaiting:
+                self._plan_request(request)
+            finally:
                 with self._lock:
-                    self._next_replan_s = self._now_s + self.config.replan_every_s
-                continue
-            except GenerationCancelled:  # a newer request made it stale; if it was not, ask again
-                with self._lock:
-                    self._cancelled += 1
-                    if not self._holding and request["prompt"] == self._prompt and request["mode"] == self.mode:
-                        self._replan_now = True
-                        self._fresh_prompt |= request["fresh"]
-                continue
-            except Exception as error:  # the planner must outlive any one bad re-plan
-                if isinstance(error, (GenerateError, StreamError)):
-                    self._report(f"re-plan failed, the previous plan goes on: {error}")
-                else:
-                    log.exception("re-plan crashed")
-                    self._report(f"re-plan crashed, the previous plan goes on: {type(error).__name__}: {error}")
-                with self._lock:
-                    self._next_replan_s = self._now_s + self.config.replan_every_s
-                continue
+                    self._in_flight = False
+                    self._wake.notify_all()
+
+    def _plan_request(self, request: dict) -> None:
+        """Make the plan a request asks for and install it, or say why not (the planner thread)."""
+        try:
+            plan = self._replan(request)
+        except StreamWaiting:
             with self._lock:
-                stale = self._holding or self._replan_now and request["prompt"] != self._prompt
-            if not stale:
-                self._install(plan)
+                self._next_replan_s = self._now_s + self.config.replan_every_s
+            return
+        except GenerationCancelled:  # a newer request made it stale; if it was not, ask again
+            with self._lock:
+                self._cancelled += 1
+                if not self._holding and request["prompt"] == self._prompt and request["mode"] == self.mode:
+                    self._replan_now = True
+                    self._fresh_prompt |= request["fresh"]
+            return
+        except Exception as error:  # the planner must outlive any one bad re-plan
+            if isinstance(error, (GenerateError, StreamError)):
+                self._report(f"re-plan failed, the previous plan goes on: {error}")
+            else:
+                log.exception("re-plan crashed")
+                self._report(f"re-plan crashed, the previous plan goes on: {type(error).__name__}: {error}")
+            with self._lock:
+                self._next_replan_s = self._now_s + self.config.replan_every_s
+            return
+        with self._lock:
+            stale = self._holding or self._replan_now and request["prompt"] != self._prompt
+        if not stale:
+            self._install(plan)
 
     def _request(self) -> dict:
         """A snapshot of what the next plan is made from (under the lock)."""

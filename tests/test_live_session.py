@@ -164,8 +164,8 @@ def test_run_refuses_a_bad_source_before_loading_the_model(capsys, tmp_path):
 
     assert main(["run", "--headless", "--source", f"video:{tmp_path / 'x.mp4'}", "--duration", "1"]) == 1
     assert "no file at" in capsys.readouterr().err
-    assert main(["run", "--headless", "--source", "zenoh", "--duration", "1"]) == 1
-    assert "zenoh comes with the Zenoh bridge" in capsys.readouterr().err
+    assert main(["run", "--headless", "--source", "camera", "--duration", "1"]) == 1
+    assert "unknown source 'camera'" in capsys.readouterr().err
     assert main(["run", "--headless", "--mode", "mimic", "--duration", "1"]) == 1
     assert "mimic follows a wearer's egocentric stream" in capsys.readouterr().err
 

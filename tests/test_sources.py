@@ -58,8 +58,7 @@ def test_parse_source_forms_and_errors(tmp_path):
         parse_source(f"replay:{tmp_path / 'missing.npz'}")
     with pytest.raises(SourceError, match=r"replay takes a clip \(.npz\) or a recorded session \(.mcap\), got .txt"):
         parse_source(f"replay:{tmp_path / 'm.txt'}")
-    with pytest.raises(SourceError, match="zenoh comes with the Zenoh bridge"):
-        parse_source("zenoh")
+    assert parse_source("zenoh").kind == "zenoh" and str(parse_source("zenoh")) == "zenoh"
     with pytest.raises(SourceError, match="unknown source 'camera'"):
         parse_source("camera")
     with pytest.raises(SourceError, match="webcam:N with N a camera number"):

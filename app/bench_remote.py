@@ -1,0 +1,107 @@
+"""The live app steered from outside (`egoprimo bench --only remote`): a Zenoh client in its
+own Zenoh session sends prompts and waits for the motion that answers each, while a
+headless Chromium keeps the browser view open. Reports the Zenoh prompt-to-motion latency
+(the prompt put -> the first `motion` message for it received, wall clock), the view's
+scene update rate with the browser connected, and the session's real-time factor meanwhile
+(here the browser renders WebGL in software on the same 2 cores).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+
+import numpy as np
+
+from app.bench_live import PROMPTS
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def bench_remote(duration_s: float = 40.0, every_s: float = 4.0, say=print) -> dict[str, float]:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import zenoh
+
+    from app.headless_browser import HeadlessBrowser
+    from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
+    from app.view import BrowserView
+    from app.zenoh_bridge import ZenohBridge, default_config
+    from engine.checkpoint import shipped_checkpoint_dir
+    from engine.model_process import ModelProcess
+
+    limit_malloc_arenas()
+    zenoh_port = _free_port()
+    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), say=lambda text: None)
+    session.start()
+    bridge = ZenohBridge(session, config=default_config(f"tcp/127.0.0.1:{zenoh_port}"))
+    bridge.start()
+    view = BrowserView(session, port=_free_port())
+    view.start()
+    client_config = zenoh.Config()
+    client_config.insert_json5("mode", '"peer"')
+    client_config.insert_json5("scouting/multicast/enabled", "false")
+    client_config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{zenoh_port}"]))
+    client = zenoh.open(client_config)
+    answered: dict[str, float] = {}
+    lock = threading.Lock()
+
+    def on_motion(sample) -> None:
+        prompt = json.loads(sample.payload.to_bytes())["prompt"]
+        with lock:
+            answered.setdefault(prompt, time.perf_counter())
+
+    subscriber = client.declare_subscriber("egoprimo/g1/motion", on_motion)
+    latencies, rates, rtfs = [], [], []
+    try:
+        with HeadlessBrowser() as browser:
+            browser.open(view.url)
+            browser.wait_for("document.body && document.body.innerText.includes('Egocentric camera')",
+                             timeout_s=120, what="the browser view")
+            start = session.clock_s
+            k = 0
+            next_prompt = start + 1.0
+            next_sample = start + 2.0
+            while session.clock_s < start + duration_s and session.running:
+                if session.clock_s >= next_prompt:
+                    prompt = PROMPTS[k % len(PROMPTS)]  # never the one before: its first motion is the answer
+                    with lock:
+                        answered.pop(prompt, None)
+                    sent = time.perf_counter()
+                    client.put("egoprimo/g1/prompt", prompt)
+                    deadline = sent + 10.0
+                    while prompt not in answered and time.perf_counter() < deadline:
+                        time.sleep(0.002)
+                    if prompt in answered:
+                        latencies.append(answered[prompt] - sent)
+                    else:
+                        say(f"  no motion for {prompt!r} in 10 s")
+                    k += 1
+                    next_prompt += every_s
+                if session.clock_s >= next_sample:
+                    rates.append(view.update_rate_hz())
+                    rtfs.append(session.real_time_factor())
+                    next_sample += 1.0
+                time.sleep(0.01)
+    finally:
+        subscriber.undeclare()
+        client.close()
+        view.close()
+        bridge.close()
+        session.close()
+    ms = 1e3 * np.array(latencies) if latencies else np.array([np.nan])
+    return {"zenoh_prompt_to_motion_ms_median": float(np.median(ms)), "zenoh_prompt_to_motion_ms_max": float(ms.max()),
+            "zenoh_prompts_answered": float(len(latencies)),
+            "view_updates_per_s_median_browser_connected": float(np.median(rates)) if rates else float("nan"),
+            "live_rtf_median_browser_connected": float(np.nanmedian(rtfs)) if rtfs else float("nan")}
+
+
+if __name__ == "__main__":
+    for key, value in bench_remote().items():
+        print(f"{key:50s} {value:10.2f}")

@@ -1,0 +1,181 @@
+"""The browser view: a real viser server on loopback, a real headless Chromium (Debian's
+`chromium`; `.ci/run` installs it and sets EGOPRIMO_REQUIRE_BROWSER=1, so CI cannot skip
+these), the real live session behind it."""
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+from app.headless_browser import HeadlessBrowser, find_chromium
+from app.view import BrowserView, body_meshes, skeleton_segments
+from engine.skeleton import PARENTS
+from test_zenoh_bridge import _free_port
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+needs_browser = pytest.mark.skipif(
+    find_chromium() is None and os.environ.get("EGOPRIMO_REQUIRE_BROWSER") != "1",
+    reason="no Chromium here (apt-get install chromium); CI requires it")
+
+
+def test_body_meshes_are_the_robots_visual_meshes_and_no_walls():
+    from robot.sim import SimulatedG1
+
+    with SimulatedG1(realtime=False) as sim:
+        meshes = body_meshes(sim.model)
+    robot = [m for m in meshes if m.body != 0]
+    assert len(robot) == len(meshes) == 35  # the G1's 35 visual meshes; the room's planes are the grid
+    assert all(m.faces.max() < len(m.vertices) and m.vertices.dtype == np.float32 for m in meshes)
+    assert sum(len(m.vertices) for m in meshes) > 100_000
+
+
+def test_skeleton_segments_join_each_joint_to_its_parent():
+    joints = np.arange(72, dtype=float).reshape(24, 3)
+    segments = skeleton_segments(joints)
+    assert segments.shape == (23, 2, 3)
+    np.testing.assert_array_equal(segments[0], joints[[PARENTS[1], 1]])
+
+
+def _png_pixels(png: bytes) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)  # (H, W, 3) BGR
+
+
+@pytest.mark.slow
+@needs_browser
+def test_a_recorded_session_plays_and_scrubs_on_a_timeline(tmp_path):
+    from app.live_session import LiveSession, SessionConfig
+    from app.recording import read_recording
+    from app.view import ReplayView
+    from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
+    from engine.model_process import InProcessModel
+
+    path = tmp_path / "session.mcap"
+    session = LiveSession(InProcessModel(load_checkpoint(shipped_checkpoint_dir())), SessionConfig(lockstep=True),
+                          say=lambda text: None)
+    try:
+        session.start(threaded=False)
+        session.start_recording(path)
+        session.step_until(0.5)
+        session.handle("raise both hands")
+        session.step_until(4.0)
+        session.stop_recording()
+    finally:
+        session.close()
+    recording = read_recording(path)
+    view = ReplayView(recording, port=_free_port())
+    view.start()
+    try:
+        with HeadlessBrowser() as browser:
+            browser.open(view.url)
+            browser.wait_for("document.body && document.body.innerText.includes('Time (s)')", timeout_s=120,
+                             what="the timeline")
+            text = browser.evaluate("document.body.innerText")
+            assert "Play" in text and "Pause" in text and "head camera" in text
+            times, base_pos, _, _ = recording.robot_joint_positions()
+            pelvis = min(view.scene.robot_bodies)  # the G1's root body
+            for t in (0.2, 3.5, 1.0):  # scrub: the robot is drawn where the recording has it
+                view.seek(t)
+                k = int(np.searchsorted(times, t, side="right") - 1)
+                np.testing.assert_allclose(view.scene.bodies[pelvis].position, base_pos[k], atol=1e-9)
+                assert abs(view.slider.value - t) < 0.051
+            assert "raise both hands" in view.command_text.content  # the commands typed by then
+            view.seek(0.2)
+            assert "no command yet" in view.command_text.content
+            browser.click("Play")
+            deadline = time.monotonic() + 20
+            while view.time_s < 1.5 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert view.playing and view.time_s >= 1.5  # it plays on its own
+            browser.click("Pause")
+            time.sleep(0.5)
+            paused_at = view.time_s
+            time.sleep(0.5)
+            assert not view.playing and view.time_s == paused_at
+    finally:
+        view.close()
+
+
+@pytest.fixture(scope="module")
+def live_view():
+    from app.live_session import LiveSession, SessionConfig
+    from engine.checkpoint import shipped_checkpoint_dir
+    from engine.model_process import ModelProcess
+
+    printed = []
+    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), say=printed.append)
+    session.start()
+    view = BrowserView(session, port=_free_port())
+    view.start()
+    browser = HeadlessBrowser()
+    browser.start()
+    try:
+        browser.open(view.url)
+        browser.wait_for("document.body && document.body.innerText.includes('Egocentric camera')",
+                         timeout_s=120, what="the side panel")
+        yield session, view, browser, printed
+    finally:
+        browser.close()
+        view.close()
+        session.close()
+
+
+@pytest.mark.slow
+@needs_browser
+def test_the_page_shows_the_robot_where_it_stands(live_view, tmp_path):
+    session, view, browser, _ = live_view
+    deadline = time.monotonic() + 60
+    while view.updates < 30 and time.monotonic() < deadline:  # the robot's poses have reached the page
+        time.sleep(0.2)
+    time.sleep(2.0)
+    with_robot = _png_pixels(browser.screenshot())
+    (tmp_path / "view.png").write_bytes(browser.screenshot())
+    view.set_robot_visible(False)
+    time.sleep(2.0)
+    without = _png_pixels(browser.screenshot())
+    view.set_robot_visible(True)
+    changed = np.abs(with_robot.astype(int) - without.astype(int)).sum(axis=2) > 40  # (H, W)
+    rows, cols = np.nonzero(changed)
+    assert changed.sum() > 2000, f"only {changed.sum()} pixels belong to the robot"
+    h, w = changed.shape
+    # where the camera looks: the robot stands in the middle of the 3D view, left of the panel
+    assert 0.2 * h < rows.mean() < 0.8 * h and 0.2 * w < cols.mean() < 0.7 * w, (rows.mean(), cols.mean())
+    assert view.update_rate_hz() > 1.0
+    text = browser.evaluate("document.body.innerText")
+    for shown in ("Prompt", "Send", "generate", "mimic", "Stop (hold the pose)", "Reset", "head camera",
+                  "real-time factor", "latency"):
+        assert shown in text, shown
+
+
+@pytest.mark.slow
+@needs_browser
+def test_a_prompt_typed_in_the_page_changes_the_motion(live_view):
+    session, view, browser, printed = live_view
+    plans = []
+    session.engine.plan_listeners.append(plans.append)
+    before = session.engine.status().replans
+    browser.type_into("Prompt", "raise both hands")
+    deadline = time.monotonic() + 10
+    while view.prompt_box.value != "raise both hands" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    browser.click("Send")
+    deadline = time.monotonic() + 60
+    while not any(p.prompt == "raise both hands" for p in plans) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    answered = [p for p in plans if p.prompt == "raise both hands"]
+    assert answered, f"no plan for the typed prompt; the page said {view.answer.content!r}"
+    assert session.engine.status().replans > before
+    plan = answered[0]
+    wrists_over_head = (plan.joints[:, [20, 21], 2] - plan.joints[:, [15], 2]).max(axis=0)  # (2,) m, at best
+    assert (wrists_over_head > -0.15).all(), f"the hands did not go up: wrists {wrists_over_head} m over the head"
+    assert any("browser > raise both hands" in line for line in printed)
+    browser.click("Stop (hold the pose)")
+    deadline = time.monotonic() + 10
+    while not session.engine.status().holding and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert session.engine.status().holding
+    view._send("   ")  # an empty box: the page says what to do, nothing is sent
+    assert "type a prompt first" in view.answer.content and session.engine.status().holding

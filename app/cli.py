@@ -40,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                              "Zenoh still run)")
     run.add_argument("--source", default="sim",
                      help="egocentric input: sim (the robot's head camera, default) | replay:F.npz (a clip) | "
-                          "replay:F.mcap (a recorded session) | video:F | webcam[:N]; replays loop in real time")
+                          "replay:F.mcap (a recorded session) | video:F | webcam[:N] | zenoh (JPEG frames and head "
+                          "poses put on egoprimo/ROBOT/ego/frame and .../ego/pose); replays loop in real time")
     run.add_argument("--mode", choices=("generate", "mimic"), default="generate",
                      help="generate: motion from your prompts (default); mimic: reconstruct the wearer seen "
                           "through --source (not sim) and follow them")
@@ -51,11 +52,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--record", type=Path, help="record the session to F.mcap")
     run.add_argument("--checkpoint", type=Path, help="model checkpoint (default: the shipped one)")
     run.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 config for real deployments (routers, TLS, "
-                                                           "access control); default: peer on tcp/127.0.0.1:7447")
+                                                           "access control; example: docs/zenoh_deployment.json5); "
+                                                           "default: peer on tcp/127.0.0.1:7447")
     run.add_argument("--port", type=int, default=8080, help="browser view port on 127.0.0.1 (default 8080; the "
                                                             "next free one if it is taken)")
-    run.add_argument("--robot", default="g1", help="Zenoh key prefix: egoprimo/ROBOT/prompt, .../cmd, .../status, "
-                                                   ".../error (default g1)")
+    run.add_argument("--robot", default="g1", help="Zenoh key prefix: egoprimo/ROBOT/prompt, .../cmd, .../ego/frame, "
+                                                   ".../ego/pose in; .../motion, .../robot/state, .../status, "
+                                                   ".../error out; .../info to query (default g1)")
     run.add_argument("--steps", type=int, help="sampler steps per re-plan (default 5, the interactive sampler)")
 
     gen = _add(sub, "generate", help="generate, reconstruct or forecast one motion")

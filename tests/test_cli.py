@@ -137,7 +137,8 @@ def test_bench_quick_runs_and_writes_json(tmp_path, capsys):
                 "interactive_gen_euler5_cfg2.5_sampling_ms", "interactive_recon_euler8_recon_mpjpe_mm",
                 "retarget_offline_frames_per_s", "retarget_online_step_median_ms", "control_solve_median_ms",
                 "control_closed_loop_real_time_factor_with_head_camera_10fps", "live_prompt_to_motion_median_ms",
-                "live_replan_median_ms_last_50", "live_real_time_factor_median"):
+                "live_replan_median_ms_last_50", "live_real_time_factor_median", "zenoh_prompt_to_motion_ms_median",
+                "view_updates_per_s_median_browser_connected"):
         assert results[key] > 0
     assert results["live_prompts"] >= 2 and results["live_engine_errors"] == 0
     assert f"results: {out}" in capsys.readouterr().out

@@ -78,6 +78,16 @@ def test_repl_prompts_move_the_robot_and_stop_holds(tmp_path):
 
 
 @pytest.mark.slow
+def test_egoprimo_with_no_arguments_starts_the_view_and_prints_its_url():
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
+    out = subprocess.run([sys.executable, "-m", "app"], stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                         env=env, timeout=180)  # stdin at its end: the session starts, then ends
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "view: http://127.0.0.1:" in out.stdout and "zenoh: prompts on egoprimo/g1/prompt" in out.stdout
+    assert "ran " in out.stdout  # the summary
+
+
+@pytest.mark.slow
 def test_a_recording_killed_with_sigkill_replays_up_to_its_last_second(tmp_path):
     script = tmp_path / "prompts.txt"
     script.write_text("# raise, then stop\n0.5 raise both hands\n3 /stop\n")

@@ -176,7 +176,7 @@ def bench_live_session(repeats: int, duration_s: float | None = None) -> dict[st
 def bench_remote_session(repeats: int) -> dict[str, float]:
     from app.bench_remote import bench_remote
 
-    return bench_remote(15.0 if repeats < 15 else 40.0)
+    return bench_remote(16.0 if repeats < 15 else 60.0)
 
 
 SECTIONS = ("motion", "model", "synth", "encoders", "robot", "control", "quality", "live", "remote")

@@ -1,9 +1,10 @@
 """The live app steered from outside (`egoprimo bench --only remote`): a Zenoh client in its
 own Zenoh session sends prompts and waits for the motion that answers each, while a
 headless Chromium keeps the browser view open. Reports the Zenoh prompt-to-motion latency
-(the prompt put -> the first `motion` message for it received, wall clock), the view's
-scene update rate with the browser connected, and the session's real-time factor meanwhile
-(here the browser renders WebGL in software on the same 2 cores).
+(the prompt put -> the first `motion` message for it received, wall clock) first without a
+browser, then the view's scene update rate with the browser connected, with the latency and
+the session's real-time factor meanwhile (here the browser renders WebGL in software on the
+same 2 cores as everything else).
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def bench_remote(duration_s: float = 40.0, every_s: float = 4.0, say=print) -> dict[str, float]:
+def bench_remote(duration_s: float = 60.0, every_s: float = 4.0, say=print) -> dict[str, float]:
+    """Half of `duration_s` (session clock) with Zenoh prompts only, half with a browser on the view too."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     import zenoh
 
@@ -58,48 +60,61 @@ def bench_remote(duration_s: float = 40.0, every_s: float = 4.0, say=print) -> d
             answered.setdefault(prompt, time.perf_counter())
 
     subscriber = client.declare_subscriber("egoprimo/g1/motion", on_motion)
-    latencies, rates, rtfs = [], [], []
+    k = 0
+
+    def send_prompts(seconds: float) -> tuple[list, list, list]:
+        """A prompt every every_s for `seconds` of session clock: (latencies s, view rates, RTFs)."""
+        nonlocal k
+        latencies, rates, rtfs = [], [], []
+        start = session.clock_s
+        next_prompt, next_sample = start + 1.0, start + 2.0
+        while session.clock_s < start + seconds and session.running:
+            if session.clock_s >= next_prompt:
+                prompt = PROMPTS[k % len(PROMPTS)]  # never the one before: its first motion is the answer
+                with lock:
+                    answered.pop(prompt, None)
+                sent = time.perf_counter()
+                client.put("egoprimo/g1/prompt", prompt)
+                while prompt not in answered and time.perf_counter() < sent + 10.0:
+                    time.sleep(0.002)
+                if prompt in answered:
+                    latencies.append(answered[prompt] - sent)
+                else:
+                    say(f"  no motion for {prompt!r} in 10 s")
+                k += 1
+                next_prompt += every_s
+            if session.clock_s >= next_sample:
+                rates.append(view.update_rate_hz())
+                rtfs.append(session.real_time_factor())
+                next_sample += 1.0
+            time.sleep(0.01)
+        return latencies, rates, rtfs
+
     try:
+        alone, _, rtf_alone = send_prompts(duration_s / 2)  # no browser: what Zenoh itself costs
         with HeadlessBrowser() as browser:
             browser.open(view.url)
             browser.wait_for("document.body && document.body.innerText.includes('Egocentric camera')",
                              timeout_s=120, what="the browser view")
-            start = session.clock_s
-            k = 0
-            next_prompt = start + 1.0
-            next_sample = start + 2.0
-            while session.clock_s < start + duration_s and session.running:
-                if session.clock_s >= next_prompt:
-                    prompt = PROMPTS[k % len(PROMPTS)]  # never the one before: its first motion is the answer
-                    with lock:
-                        answered.pop(prompt, None)
-                    sent = time.perf_counter()
-                    client.put("egoprimo/g1/prompt", prompt)
-                    deadline = sent + 10.0
-                    while prompt not in answered and time.perf_counter() < deadline:
-                        time.sleep(0.002)
-                    if prompt in answered:
-                        latencies.append(answered[prompt] - sent)
-                    else:
-                        say(f"  no motion for {prompt!r} in 10 s")
-                    k += 1
-                    next_prompt += every_s
-                if session.clock_s >= next_sample:
-                    rates.append(view.update_rate_hz())
-                    rtfs.append(session.real_time_factor())
-                    next_sample += 1.0
-                time.sleep(0.01)
+            watched, rates, rtf_watched = send_prompts(duration_s / 2)
     finally:
         subscriber.undeclare()
         client.close()
         view.close()
         bridge.close()
         session.close()
-    ms = 1e3 * np.array(latencies) if latencies else np.array([np.nan])
-    return {"zenoh_prompt_to_motion_ms_median": float(np.median(ms)), "zenoh_prompt_to_motion_ms_max": float(ms.max()),
-            "zenoh_prompts_answered": float(len(latencies)),
-            "view_updates_per_s_median_browser_connected": float(np.median(rates)) if rates else float("nan"),
-            "live_rtf_median_browser_connected": float(np.nanmedian(rtfs)) if rtfs else float("nan")}
+
+    def ms(latencies: list) -> np.ndarray:
+        return 1e3 * np.array(latencies) if latencies else np.array([np.nan])
+
+    median = lambda values: float(np.nanmedian(values)) if len(values) else float("nan")  # noqa: E731
+    return {"zenoh_prompt_to_motion_ms_median": float(np.median(ms(alone))),
+            "zenoh_prompt_to_motion_ms_max": float(ms(alone).max()),
+            "zenoh_prompts_answered": float(len(alone)),
+            "live_rtf_median_zenoh_no_browser": median(rtf_alone),
+            "view_updates_per_s_median_browser_connected": median(rates),
+            "zenoh_prompt_to_motion_ms_median_browser_connected": float(np.median(ms(watched))),
+            "live_rtf_median_browser_connected": median(rtf_watched)}
 
 
 if __name__ == "__main__":

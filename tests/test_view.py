@@ -46,7 +46,7 @@ def _png_pixels(png: bytes) -> np.ndarray:
 
 @pytest.mark.slow
 @needs_browser
-def test_a_recorded_session_plays_and_scrubs_on_a_timeline(tmp_path):
+def test_a_recorded_session_plays_and_scrubs_on_a_timeline(tmp_path, capsys):
     from app.live_session import LiveSession, SessionConfig
     from app.recording import read_recording
     from app.view import ReplayView
@@ -97,6 +97,12 @@ def test_a_recorded_session_plays_and_scrubs_on_a_timeline(tmp_path):
             assert not view.playing and view.time_s == paused_at
     finally:
         view.close()
+    from app.cli import main
+
+    port = _free_port()  # the command serves the same view, says where, and ends after --duration
+    assert main(["replay", str(path), "--duration", "1", "--port", str(port)]) == 0
+    out = capsys.readouterr().out
+    assert f"view: http://127.0.0.1:{port}" in out and " s recorded, mode generate" in out
 
 
 @pytest.fixture(scope="module")

@@ -362,10 +362,10 @@ class LiveSession:
                                "only when started with `egoprimo run --source zenoh`")
 
     def _frame(self, t: float, fallen: bool) -> LiveFrame:
-        data, state = self.sim.data, self.sim.observe()
-        return LiveFrame(time_s=t, base_pos_m=state.base_pos_m.copy(), base_quat_wxyz=state.base_quat_wxyz.copy(),
+        data, state = self.sim.data, self.sim.observe()  # observe() returns copies already
+        return LiveFrame(time_s=t, base_pos_m=state.base_pos_m, base_quat_wxyz=state.base_quat_wxyz,
                          body_pos_m=data.xpos.copy(), body_quat_wxyz=data.xquat.copy(),
-                         joint_pos_rad=state.joint_pos_rad.copy(),
+                         joint_pos_rad=state.joint_pos_rad,
                          reference_joints_m=np.asarray(self.engine.joints_at(t), np.float64).copy(),
                          fallen=fallen, falls=self.tracker.falls)
 

@@ -36,7 +36,6 @@ def test_payloads_parse_or_say_what_is_wrong():
 
 def test_ego_payloads_parse_or_say_what_is_wrong():
     import cv2
-    import numpy as np
 
     image = np.zeros((48, 64, 3), np.uint8)
     image[..., 0] = 200  # red, in RGB

@@ -34,7 +34,7 @@ def bench_remote(duration_s: float = 60.0, every_s: float = 4.0, say=print) -> d
     from app.headless_browser import HeadlessBrowser
     from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
     from app.view import BrowserView
-    from app.zenoh_bridge import ZenohBridge, default_config
+    from app.zenoh_bridge import ZenohBridge, client_config, default_config
     from engine.checkpoint import shipped_checkpoint_dir
     from engine.model_process import ModelProcess
 
@@ -46,11 +46,7 @@ def bench_remote(duration_s: float = 60.0, every_s: float = 4.0, say=print) -> d
     bridge.start()
     view = BrowserView(session, port=_free_port())
     view.start()
-    client_config = zenoh.Config()
-    client_config.insert_json5("mode", '"peer"')
-    client_config.insert_json5("scouting/multicast/enabled", "false")
-    client_config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{zenoh_port}"]))
-    client = zenoh.open(client_config)
+    client = zenoh.open(client_config(f"tcp/127.0.0.1:{zenoh_port}"))
     answered: dict[str, float] = {}
     lock = threading.Lock()
 

@@ -57,6 +57,17 @@ def default_config(listen: str = DEFAULT_LISTEN):
     return config
 
 
+def client_config(connect: str):
+    """Peer mode, connecting to one endpoint (a bridge's listen address), multicast scouting off."""
+    import zenoh
+
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([connect]))
+    return config
+
+
 def parse_prompt(data: bytes) -> tuple[str, object]:
     """A prompt payload -> (text, id or None): UTF-8 text, or JSON {"text": str, "id": any}."""
     return _text_or_field(data, "text", '{"text": "wave your right hand", "id": ...}')

@@ -48,23 +48,21 @@ class PayloadError(EgoPriMoError, ValueError):
 
 def default_config(listen: str = DEFAULT_LISTEN):
     """Peer mode, listening on loopback only, multicast scouting off."""
-    import zenoh
-
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps([listen]))
-    return config
+    return _peer_config("listen/endpoints", listen)
 
 
 def client_config(connect: str):
     """Peer mode, connecting to one endpoint (a bridge's listen address), multicast scouting off."""
+    return _peer_config("connect/endpoints", connect)
+
+
+def _peer_config(endpoints_key: str, endpoint: str):
     import zenoh
 
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("connect/endpoints", json.dumps([connect]))
+    config.insert_json5(endpoints_key, json.dumps([endpoint]))
     return config
 
 

@@ -18,6 +18,14 @@ instead (`ddpm`, `steps` respaced timesteps of its 1000, no guidance).
 
 The window's canonical frame is the clip's first head pose (else its SMPL head
 joint, as in training); without a clip it is the identity (the world origin).
+
+A forecast's generated frames start where the model puts them, which is not exactly
+where the visible past ends: the `small` checkpoints' first generated root lands a
+median 6 cm (synthetic held-out clips) and up to 0.85 m (a walk the model generated
+itself) off the past's last frame. `continue_root` (on by default) slides the
+generated frames along the floor by one constant offset, so that their root continues
+the past's last root at the past's own speed; their shape, heading and height are the
+model's. The streaming engine depends on it: a jump there is a jump the robot sees.
 """
 
 from __future__ import annotations
@@ -102,6 +110,7 @@ def generate_motion(
     timings: dict | None = None,
     cancelled: Callable[[], bool] | None = None,
     bf16: bool = False,
+    continue_root: bool = True,
 ) -> Clip:
     """Sample one motion of `duration_s` seconds (30 fps) for `task`; returns a canonical Clip.
 
@@ -114,7 +123,9 @@ def generate_motion(
     with "conditions_s" and "sampling_s" (seconds). cancelled: asked before every model
     call; True stops the sampling with GenerationCancelled (the streaming engine drops a
     re-plan that a new prompt made stale). bf16: run the network under bfloat16 autocast
-    (the live app on CPUs with native bf16 matrix units; evaluation stays float32)."""
+    (the live app on CPUs with native bf16 matrix units; evaluation stays float32).
+    continue_root: a forecast's generated frames are slid on the floor to continue the
+    visible past (see the module doc); False returns the model's root as sampled."""
     config = checkpoint.model_config
     objective = getattr(type(checkpoint.model), "objective", "flow_matching")
     sampler = DEFAULT_SAMPLER[objective] if sampler is None else sampler
@@ -196,7 +207,24 @@ def generate_motion(
     if not (np.isfinite(pose_aa).all() and np.isfinite(trans).all()):
         raise NonFiniteOutputError(
             f"the model's features do not map to finite SMPL motion (checkpoint {checkpoint.path}); nothing was written")
+    if task == "forecast" and continue_root:
+        trans = root_continued(trans, min(forecast_frames(config.t_max), n))
     return _output_clip(pose_aa, trans, prompt, window.clip if window is not None else None)
+
+
+def root_continued(trans: np.ndarray, n_visible: int, speed_frames: int = 3) -> np.ndarray:
+    """trans (T, 3) m, world, z up, whose first n_visible frames are the given past: the
+    frames after them moved by one horizontal offset, so that the first of them lies one
+    step of the past's mean velocity (over its last `speed_frames` steps) beyond the
+    past's last frame. Heights and the past are unchanged; a copy is returned."""
+    trans = np.array(trans, dtype=np.float64)
+    if not 1 <= n_visible < len(trans):
+        return trans
+    k = min(speed_frames, n_visible - 1)
+    step = (trans[n_visible - 1] - trans[n_visible - 1 - k]) / k if k > 0 else np.zeros(3)
+    offset = trans[n_visible - 1] + step - trans[n_visible]
+    trans[n_visible:, :2] += offset[:2]
+    return trans
 
 
 # ----------------------------------------------------------------------------- checks

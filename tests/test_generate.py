@@ -12,7 +12,7 @@ from engine.checkpoint import load_checkpoint
 from engine.data.clip import TextSegment, read_clip, validate_clip, write_clip
 from engine.data.dataset import build_manifest, write_manifest
 from engine.encoders import FeatureCache
-from engine.generate import GenerateError, NonFiniteOutputError, generate_motion
+from engine.generate import GenerateError, NonFiniteOutputError, generate_motion, root_continued
 from engine.model import ModelConfig
 from engine.motion import joints_from_feature_rotations, motion_to_features
 from engine.train import TrainConfig, train
@@ -86,6 +86,30 @@ def test_forecast_keeps_the_first_two_seconds(ckpt, clip):
     assert np.abs(joints_got - joints_given).max() < 1e-3
     assert np.abs(out.trans[:60] - clip.trans[:60]).max() < 1e-3
     assert not np.allclose(got.features[60:], given.features[60:240], atol=1e-2)  # the future is sampled
+
+
+def test_root_continued_slides_the_future_to_continue_the_past():
+    trans = np.zeros((10, 3))
+    trans[:4, 0] = np.arange(4) / 30  # the past: 1 m/s along x, pelvis 0.9 m up
+    trans[:, 2] = 0.9
+    trans[4:, :2] = [[2.0 + k / 15, -1.0] for k in range(6)]  # the future, 2 m off, at 2 m/s
+    trans[4:, 2] = 0.8
+    out = root_continued(trans, 4)
+    np.testing.assert_allclose(out[:4], trans[:4])  # the past is untouched
+    np.testing.assert_allclose(out[4, :2], [4 / 30, 0.0], atol=1e-12)  # one past step beyond its last frame
+    np.testing.assert_allclose(np.diff(out[4:, :2], axis=0), np.diff(trans[4:, :2], axis=0))  # the path's shape
+    np.testing.assert_allclose(out[4:, 2], 0.8)  # and its heights are the model's
+    np.testing.assert_allclose(root_continued(trans, 0), trans)  # nothing visible: nothing to continue
+    np.testing.assert_allclose(root_continued(trans, 10), trans)
+
+
+def test_forecast_continues_the_past_root_unless_told_not_to(ckpt, clip):
+    out = generate_motion(ckpt, "walk forward", clip, task="forecast", steps=4)
+    raw = generate_motion(ckpt, "walk forward", clip, task="forecast", steps=4, continue_root=False)
+    step = out.trans[59, :2] - out.trans[56, :2]
+    np.testing.assert_allclose(out.trans[60, :2], out.trans[59, :2] + step / 3, atol=1e-5)
+    np.testing.assert_allclose(out.trans[60:] - out.trans[60], raw.trans[60:] - raw.trans[60], atol=1e-5)
+    np.testing.assert_allclose(out.pose_aa, raw.pose_aa)
 
 
 def test_errors_say_what_to_do(ckpt, clip):

@@ -4,8 +4,9 @@ The prompt checks use engine.metrics.motion_descriptors on motion generated with
 app's interactive sampler (engine.generate.INTERACTIVE_SAMPLER["gen"]; six seeds, the
 median): a walk goes forward and a backward walk back, a squat lowers the pelvis, a
 jump lifts it (both more than a walk does), raised hands go over the shoulders and
-standing still does not, and a wave raises the hand (which hand, right or left, the
-model does not yet tell apart reliably: not asserted).
+standing still does not, a wave raises the hand, and "turn left" / "turn right" turn
+that way (which hand a wave raises, right or left, the model does not yet tell apart
+reliably: not asserted).
 """
 
 import json
@@ -19,7 +20,6 @@ from engine.generate import INTERACTIVE_SAMPLER, generate_motion
 from engine.metrics import motion_descriptors
 from engine.model import PRESETS
 from engine.skeleton import joints_from_pose
-from engine.train import can_init_from
 
 MAX_BYTES = 50 * 1024**2
 
@@ -52,8 +52,7 @@ def test_the_shipped_checkpoint_is_small_half_precision_and_documented(shipped):
     folder = shipped_checkpoint_dir()
     assert sum(p.stat().st_size for p in folder.iterdir()) < MAX_BYTES
     assert shipped.dtype == "float16" and not shipped.has_training_state
-    # the small preset, or the same before it read MiniLM's embedding-layer tokens (--init widens it)
-    assert can_init_from(shipped.model_config, PRESETS["small"]) and type(shipped.model).__name__ == "TripleStreamDiT"
+    assert shipped.model_config == PRESETS["small"] and type(shipped.model).__name__ == "TripleStreamDiT"
     assert shipped.step >= 1000
     card = (folder / "MODEL_CARD.md").read_text()
     for heading in ("## Training", "## Intended use", "## Limits", "## Licence"):
@@ -83,3 +82,8 @@ def test_it_raises_both_hands(describe):
 def test_it_raises_a_hand_to_wave(describe):
     wave, stand = describe("wave with your right hand"), describe("stand still")
     assert wave["rwrist_raised_s"] > 1.0 and stand["rwrist_raised_s"] < 0.2, (wave, stand)
+
+
+def test_it_turns_the_way_it_is_told(describe):
+    left, right = describe("turn left"), describe("turn right")  # yaw: left positive, unwrapped
+    assert left["yaw_deg"] > 30 and right["yaw_deg"] < -30, (left["yaw_deg"], right["yaw_deg"])

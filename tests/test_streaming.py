@@ -100,15 +100,26 @@ def test_a_new_prompt_cancels_the_replan_it_makes_stale(text_encoder):
 
 
 def test_replans_continue_without_jumps(text_encoder):
+    plans = []
     with _engine(text_encoder) as engine:
+        engine.plan_listeners.append(plans.append)
         engine.start(0.0)
         _prompt_and_wait(engine, "walk forward", 0.0)
         joints = _run_clock(engine, 0.0, 6.0)
         status = engine.status()
-        assert status.replans >= 6  # the walk's generation, then forecasts every 0.5 s
-        step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(axis=1)  # (T-1,) fastest joint per frame, m
-        assert step.max() < 0.12, f"a joint jumped {step.max():.3f} m in one frame at t={step.argmax() / 30:.2f} s"
-        assert joints[-1, 0, 0] - joints[0, 0, 0] > 1.0  # and it does walk forward (+x)
+    assert status.replans >= 6  # the walk's generation, then forecasts every 0.5 s
+    step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max(axis=1)  # (T-1,) fastest joint per frame, m
+    # 0.2 m in a frame is 6 m/s: the synthetic world's walks reach 0.16 m (a swinging foot)
+    assert step.max() < 0.2, f"a joint jumped {step.max():.3f} m in one frame at t={step.argmax() / 30:.2f} s"
+    # where a forecast takes over, the pelvis goes on at a walk's pace: a forecast whose first frame
+    # lands off the executed past (0.45-0.85 m before engine.generate.root_continued) moves it faster
+    switches = [p.requested_s for p in plans if p.task == "forecast" and p.requested_s < 5.5]
+    assert len(switches) >= 5
+    for t_s in switches:
+        k = int(round(t_s * 30))
+        moved = np.linalg.norm(joints[k + 8, 0, :2] - joints[k, 0, :2])  # over the 0.25 s blend + a frame
+        assert moved < 0.3, f"the pelvis moved {moved:.2f} m in 0.27 s where the forecast of t={t_s:.2f} s took over"
+    assert joints[-1, 0, 0] - joints[0, 0, 0] > 1.0  # and it does walk forward (+x)
 
 
 def test_hold_keeps_the_pose_until_the_next_prompt(text_encoder):

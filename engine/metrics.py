@@ -27,6 +27,8 @@ their sources (HumanML3D's evaluation, TMR, UniEgoMotion).
 
 from __future__ import annotations
 
+import warnings
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -360,10 +362,12 @@ def _trace_sqrt_product(S_a: np.ndarray, S_b: np.ndarray, use_scipy: bool | None
     if use_scipy:
         import scipy.linalg
 
-        covmean = scipy.linalg.sqrtm(S_a @ S_b)
-        if not np.isfinite(covmean).all():  # singular product: regularise, as pytorch-fid does
-            eps = 1e-6 * np.eye(len(S_a))
-            covmean = scipy.linalg.sqrtm((S_a + eps) @ (S_b + eps))
+        with warnings.catch_warnings():  # small sets (a bootstrap resample) give singular covariances
+            warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+            covmean = scipy.linalg.sqrtm(S_a @ S_b)
+            if not np.isfinite(covmean).all():  # singular product: regularise, as pytorch-fid does
+                eps = 1e-6 * np.eye(len(S_a))
+                covmean = scipy.linalg.sqrtm((S_a + eps) @ (S_b + eps))
         return float(np.trace(covmean).real)
     w, V = np.linalg.eigh(S_a)
     sqrt_a = (V * np.sqrt(np.clip(w, 0.0, None))) @ V.T  # S_a^(1/2)

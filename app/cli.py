@@ -166,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     train.add_argument("--no-mirror", action="store_true",
                        help="do not add left<->right mirrored copies of windows whose text says left or right")
+    train.add_argument("--frame-difference-weight", type=float, default=0.0, metavar="W",
+                       help="add W times a loss on the error's frame-to-frame change beside eq. 1 (engine/flow.py: "
+                            "same optimum, less jittery motion); default 0, eq. 1 exactly")
     train.add_argument("--ckpt-every", type=int, default=1000, help="checkpoint every N steps (default 1000)")
     train.add_argument("--log-every", type=int, default=10, help="log the loss every N steps (default 10)")
 
@@ -359,7 +362,8 @@ def main(argv: list[str] | None = None) -> int:
 
             return train_command(args.data, args.preset, args.out, args.steps, args.resume, args.init, args.device,
                                  args.threads, args.batch_size, args.lr, args.seed, args.ckpt_every, args.log_every,
-                                 args.lr_schedule, args.model, mirror=not args.no_mirror)
+                                 args.lr_schedule, args.model, mirror=not args.no_mirror,
+                                 frame_difference_weight=args.frame_difference_weight)
         if name == "train-evaluator":
             from app.train_evaluator_command import train_evaluator_command
 

@@ -12,12 +12,14 @@ from engine.train import TrainConfig, train
 def train_command(data: list[str], preset: str, out: Path, steps: int | None, resume: bool, init: Path | None,
                   device: str = "cpu", threads: int | None = None, batch_size: int = 16, lr: float = 5e-5,
                   seed: int = 0, ckpt_every: int = 1000, log_every: int = 10,
-                  lr_schedule: str = "constant", model: str = "triple", mirror: bool = True) -> int:
+                  lr_schedule: str = "constant", model: str = "triple", mirror: bool = True,
+                  frame_difference_weight: float = 0.0) -> int:
     sources = tuple(parse_data_source(d) for d in data)
     config = TrainConfig(data=sources, preset=preset, model_class=ALL_MODELS[model].__name__,
                          steps=steps or TrainConfig.steps, batch_size=batch_size,
                          lr=lr, lr_schedule=lr_schedule, seed=seed, device=device, threads=threads, ckpt_every=ckpt_every,
-                         log_every=log_every, mirror_left_right=mirror)
+                         log_every=log_every, mirror_left_right=mirror,
+                         frame_difference_weight=frame_difference_weight)
     result = train(config, out, resume=resume, init=init)
     print(f"trained {result.step} steps, last loss {result.last_loss:.4f}, {result.samples_per_s:.1f} samples/s")
     print(f"checkpoint: {result.checkpoint}")

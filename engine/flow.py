@@ -64,6 +64,26 @@ def flow_matching_loss(
     return per_sample.mean()
 
 
+def frame_difference_loss(
+    v_pred: Tensor, x0: Tensor, x1: Tensor, predict_mask: Tensor, padding_mask: Tensor, eps: float = 1e-6
+) -> Tensor:
+    """An optional term beside eq. 1 (engine.train's `frame_difference_weight`, 0 by default):
+    the error's change from frame to frame, e_t = v_t - (x1_t - x0_t),
+
+        D_b = sum_t m_t m_t+1 ||e_t+1 - e_t||^2 / (F sum_t m_t m_t+1 + eps),   D = mean_b D_b,
+
+    with m_t = w_t p_t (pairs of consecutive predicted frames). It has eq. 1's minimiser
+    (the conditional mean of x1 - x0 makes both smallest), but weighs the part of the
+    error that changes from one frame to the next, which the sampler integrates into
+    motion that shakes. Shapes as flow_matching_loss."""
+    weight = predict_mask.to(v_pred.dtype) * padding_mask.to(v_pred.dtype)  # (B, T)
+    pairs = weight[:, 1:] * weight[:, :-1]  # (B, T-1)
+    error = v_pred - (x1 - x0)  # (B, T, F)
+    squared = (error[:, 1:] - error[:, :-1]).square().sum(dim=-1)  # (B, T-1)
+    per_sample = (pairs * squared).sum(dim=1) / (v_pred.shape[-1] * pairs.sum(dim=1) + eps)  # (B,)
+    return per_sample.mean()
+
+
 def guided_velocity(velocity_fn: Callable, cond, uncond, scale: float) -> VelocityFn:
     """Classifier-free guidance: v = v(x, tau, uncond) + scale (v(x, tau, cond) - v(x, tau, uncond)).
 

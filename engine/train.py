@@ -2,8 +2,9 @@
 
 One step: draw a batch (engine.batching), x0 ~ N(0, I), tau ~ U(0, 1),
 x_tau = hold_visible(interpolate(x0, x1, tau), motion_visible, x1) (exactly what the
-samplers feed the network), loss = flow_matching_loss, AdamW with gradient clipping,
-then the EMA update. bf16 autocast on CUDA only.
+samplers feed the network), loss = flow_matching_loss (plus, when
+`frame_difference_weight` > 0, that weight times engine.flow.frame_difference_loss),
+AdamW with gradient clipping, then the EMA update. bf16 autocast on CUDA only.
 
 The model class's `objective` picks the loss: "flow_matching" (the DiTs) as above,
 "ddpm_x0" (the UniEgoMotion baseline, engine.ddpm) with the same draws read as
@@ -48,7 +49,7 @@ from engine.checkpoint import (
 )
 from engine.ddpm import N_STEPS, ddpm_x0_loss, q_sample
 from engine.errors import CheckpointError, EgoPriMoError
-from engine.flow import flow_matching_loss, hold_visible, interpolate
+from engine.flow import flow_matching_loss, frame_difference_loss, hold_visible, interpolate
 from engine.model import ModelConfig
 from engine.motion import Normalizer
 
@@ -95,6 +96,7 @@ class TrainConfig:
     model: ModelConfig | UniEgoMotionConfig | None = None  # an explicit network size instead of the preset's
     ego_windows_only: bool | None = None  # None: the model class's rule (see above)
     mirror_left_right: bool = True  # add left <-> right mirrored copies of windows whose text says left or right
+    frame_difference_weight: float = 0.0  # 0: eq. 1 exactly; > 0 adds engine.flow.frame_difference_loss (less jitter)
 
     @property
     def model_config(self) -> ModelConfig | UniEgoMotionConfig:
@@ -126,6 +128,11 @@ class TrainConfig:
                 f"weight_decay={self.weight_decay}, grad_clip={self.grad_clip}, ema_decay={self.ema_decay}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise TrainConfigError(f"unknown lr_schedule {self.lr_schedule!r}; choose one of {LR_SCHEDULES}")
+        if not self.frame_difference_weight >= 0:
+            raise TrainConfigError(f"TrainConfig.frame_difference_weight must be >= 0, got {self.frame_difference_weight}")
+        if self.frame_difference_weight > 0 and getattr(model_cls, "objective", "flow_matching") != "flow_matching":
+            raise TrainConfigError(f"frame_difference_weight is a flow-matching term; {self.model_class} trains "
+                                   f"{model_cls.objective}: leave it at 0")
         if not (0 <= self.text_dropout <= 1 and 0 <= self.ego_dropout <= 1):
             raise TrainConfigError(
                 f"dropout probabilities must be in [0, 1], got text {self.text_dropout}, ego {self.ego_dropout}")
@@ -201,9 +208,11 @@ def objective(model: nn.Module) -> str:
     return getattr(type(getattr(model, "module", model)), "objective", "flow_matching")
 
 
-def training_loss(model: nn.Module, batch: Batch, x0: torch.Tensor, tau: torch.Tensor) -> torch.Tensor:
-    """Eq. 1 on one batch: x_tau = hold_visible(interpolate(x0, x1, tau), motion_visible, x1);
-    for a "ddpm_x0" model the DDPM loss on the same draws (see the module doc)."""
+def training_loss(model: nn.Module, batch: Batch, x0: torch.Tensor, tau: torch.Tensor,
+                  frame_difference_weight: float = 0.0) -> torch.Tensor:
+    """Eq. 1 on one batch: x_tau = hold_visible(interpolate(x0, x1, tau), motion_visible, x1),
+    plus frame_difference_weight times engine.flow.frame_difference_loss when > 0; for a
+    "ddpm_x0" model the DDPM loss on the same draws (see the module doc)."""
     x1 = batch.x1
     x0, tau = x0.to(x1.device), tau.to(x1.device)
     if objective(model) == "ddpm_x0":
@@ -215,7 +224,11 @@ def training_loss(model: nn.Module, batch: Batch, x0: torch.Tensor, tau: torch.T
     x_tau = hold_visible(interpolate(x0, x1, tau), batch.cond.motion_visible, x1)
     with torch.autocast("cuda", dtype=torch.bfloat16, enabled=x1.device.type == "cuda"):
         v = model(x_tau, tau, batch.cond)
-    return flow_matching_loss(v.float(), x0, x1, batch.predict_mask, batch.padding_mask)
+    loss = flow_matching_loss(v.float(), x0, x1, batch.predict_mask, batch.padding_mask)
+    if frame_difference_weight > 0:
+        loss = loss + frame_difference_weight * frame_difference_loss(
+            v.float(), x0, x1, batch.predict_mask, batch.padding_mask)
+    return loss
 
 
 def plot_losses(log_path: Path, plot_path: Path, ylabel: str = "flow-matching loss (eq. 1)") -> Path:
@@ -374,7 +387,7 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
                                   ego_windows_only=ego_only).to(device)
         x0, tau = draw_noise(generator, config.batch_size, model_config.t_max, model_config.motion_dim,
                              dist_info.rank, dist_info.world_size)
-        loss = training_loss(net, batch, x0, tau)
+        loss = training_loss(net, batch, x0, tau, config.frame_difference_weight)
         optimizer.zero_grad(set_to_none=True)
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(config, step)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from engine.flow import flow_matching_loss, guided_velocity, hold_visible, interpolate, sample_euler, sample_heun
+from engine.flow import flow_matching_loss, frame_difference_loss, guided_velocity, hold_visible, interpolate, sample_euler, sample_heun
 from engine.model import PRESETS, Conditions, TripleStreamDiT
 
 
@@ -41,6 +41,30 @@ def test_loss_is_zero_for_the_true_velocity_and_ignores_masked_frames():
     v = (x1 - x0).clone()
     v[:, 5:] = 1e6  # padding
     assert flow_matching_loss(v, x0, x1, w, p).item() == 0.0
+
+
+def test_frame_difference_loss_by_hand():
+    rng = np.random.default_rng(1)
+    B, T, F = 3, 6, 4
+    v, x0, x1 = (rng.normal(size=(B, T, F)) for _ in range(3))
+    w = rng.random((B, T)) < 0.7
+    w[0] = [False, True, True, False, True, True]  # two pairs: (1, 2) and (4, 5)
+    p = np.arange(T)[None] < np.array([[6], [5], [3]])
+    w[2] = [True, False, True, False, False, False]  # no two predicted frames in a row: 0
+    e = v - (x1 - x0)
+    eps = 1e-6
+    per_sample = []
+    for b in range(B):
+        m = w[b] * p[b]
+        num = sum(m[t] * m[t + 1] * np.sum((e[b, t + 1] - e[b, t]) ** 2) for t in range(T - 1))
+        per_sample.append(num / (F * sum(m[t] * m[t + 1] for t in range(T - 1)) + eps))
+    assert per_sample[2] == 0.0
+    t = lambda a: torch.tensor(a, dtype=torch.float64)  # noqa: E731
+    got = frame_difference_loss(t(v), t(x0), t(x1), torch.tensor(w), torch.tensor(p), eps=eps)
+    assert got.item() == pytest.approx(np.mean(per_sample), rel=1e-12)
+    # an error that is the same on every frame does not change from frame to frame
+    same = t(x1 - x0) + 0.3
+    assert frame_difference_loss(same, t(x0), t(x1), torch.ones(B, T), torch.ones(B, T)).item() == pytest.approx(0.0)
 
 
 def test_hold_visible_needs_values():

@@ -105,6 +105,11 @@ def test_errors_say_what_to_do(tmp_path, dataset):
         config(dataset, preset="huge")
     with pytest.raises(TrainConfigError, match=r"TrainConfig.steps must be an int >= 1, got 0"):
         config(dataset, steps=0)
+    with pytest.raises(TrainConfigError, match=r"frame_difference_weight must be >= 0, got -1"):
+        config(dataset, frame_difference_weight=-1.0)
+    with pytest.raises(TrainConfigError, match=r"UniEgoMotion trains ddpm_x0: leave it at 0"):
+        TrainConfig(data=(DataSource(str(dataset)),), model_class="UniEgoMotion", preset="tiny",
+                    frame_difference_weight=1.0)
 
 
 def test_cli_train_writes_checkpoint_log_and_plot(tmp_path, dataset, monkeypatch, capsys):
@@ -177,6 +182,22 @@ def _seeded_model():
         for p in model.parameters():
             p.add_(0.02 * torch.randn_like(p))
     return model
+
+
+def test_frame_difference_weight_adds_its_term_to_eq1(data):
+    from engine.flow import flow_matching_loss, frame_difference_loss, hold_visible, interpolate
+    from engine.train import draw_noise, training_loss
+
+    model = _seeded_model().eval()
+    batch = data.sample_batch(np.random.default_rng(0), 4, data.normalizer(), SMALL)
+    x0, tau = draw_noise(torch.Generator().manual_seed(1), 4, T, 205)
+    with torch.no_grad():
+        v = model(hold_visible(interpolate(x0, batch.x1, tau), batch.cond.motion_visible, batch.x1), tau, batch.cond)
+        eq1 = flow_matching_loss(v, x0, batch.x1, batch.predict_mask, batch.padding_mask)
+        diff = frame_difference_loss(v, x0, batch.x1, batch.predict_mask, batch.padding_mask)
+        assert training_loss(model, batch, x0, tau).item() == pytest.approx(eq1.item(), rel=1e-6)
+        got = training_loss(model, batch, x0, tau, frame_difference_weight=0.5).item()
+    assert diff.item() > 0 and got == pytest.approx(eq1.item() + 0.5 * diff.item(), rel=1e-6)
 
 
 def test_ddp_with_two_gloo_processes_matches_single_process_gradients(tmp_path, data):

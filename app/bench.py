@@ -207,9 +207,11 @@ def run_benchmarks(quick: bool = False, out: Path | None = None, only: tuple[str
         if only and name not in only:
             continue
         print(f"[{name}]", flush=True)
+        started = time.perf_counter()
         for key, value in bench(repeats).items():
             results[key] = value
             print(f"  {key:50s} {value:12.3f}" if abs(value) < 10 else f"  {key:50s} {value:12.1f}", flush=True)
+        print(f"  ({name}: {time.perf_counter() - started:.1f} s)", flush=True)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"header": header, "results": results}, indent=1))

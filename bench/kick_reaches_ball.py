@@ -4,8 +4,9 @@
 
 On kick clips of the synthetic world's held-out family (one kick_ball skill each, every
 stream), generation (task gen: the first second of ego frames and the narration) is run
-with the clip's egocentric view and with text only (ego frames removed); for each, the
-closest approach (m) of the kicking toe (SMPL L_foot / R_foot) to the ball's centre.
+with the clip's egocentric view and with text only (ego frames removed), and with the view
+but no text (ego only: does the view alone say how far to reach?); for each, the closest
+approach (m) of the kicking toe (SMPL L_foot / R_foot) to the ball's centre.
 The data itself comes to 0 by construction (the contact moment is the closest approach).
 
 The ball lies 0.5-0.9 m ahead (the synthetic kick's range), which only the egocentric
@@ -50,23 +51,24 @@ def main() -> int:
         data_joints = joints_from_pose(clip.pose_aa, clip.trans)
         origin, forward = data_joints[0, 0, :2], _forward(data_joints[0])
         errors, reaches = [], []
-        for given in (clip, clip.replace(ego_frames=None, ego_times_s=None)):
+        for given, said in ((clip, prompt), (clip.replace(ego_frames=None, ego_times_s=None), prompt), (clip, None)):
             made = [joints_from_pose(m.pose_aa, m.trans) for m in (
-                generate_motion(loaded, prompt, given, task="gen", steps=args.steps, seed=seed, guidance=args.guidance,
+                generate_motion(loaded, said, given, task="gen", steps=args.steps, seed=seed, guidance=args.guidance,
                                 text_encoder=text, image_encoder=image) for seed in range(args.seeds))]
             errors.append(float(np.mean([object_contact_error_m(j, toe, ball) for j in made])))
             reaches.append(float(np.mean([((j[:, toe, :2] - origin) @ forward).max() for j in made])))
         ball_ahead = float((ball[:2] - origin) @ forward)
         rows.append(errors + reaches + [ball_ahead])
         print(f"clip {i:4d} {prompt[:40]:40s} ball {ball_ahead:.2f} m ahead; toe to ball: with ego {errors[0]:.3f} m, "
-              f"text only {errors[1]:.3f} m; kick reaches {reaches[0]:.2f} / {reaches[1]:.2f} m", flush=True)
+              f"text only {errors[1]:.3f} m, ego only {errors[2]:.3f} m; kick reaches {reaches[0]:.2f} / "
+              f"{reaches[1]:.2f} / {reaches[2]:.2f} m", flush=True)
     rows = np.array(rows)
     mean = rows.mean(axis=0)
     print(f"closest approach of the kicking toe to the ball, mean of {len(rows)} clips: with ego {mean[0]:.3f} m, "
-          f"text only {mean[1]:.3f} m")
-    corr = [float(np.corrcoef(rows[:, k], rows[:, 4])[0, 1]) for k in (2, 3)]
+          f"text only {mean[1]:.3f} m, ego only {mean[2]:.3f} m")
+    corr = [float(np.corrcoef(rows[:, k], rows[:, 6])[0, 1]) for k in (3, 4, 5)]
     print(f"correlation of the kick's reach with the ball's distance over {len(rows)} clips: with ego {corr[0]:.2f}, "
-          f"text only {corr[1]:.2f} (the data: 1.0)")
+          f"text only {corr[1]:.2f}, ego only {corr[2]:.2f} (the data: 1.0)")
     return 0
 
 

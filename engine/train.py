@@ -231,6 +231,15 @@ def training_loss(model: nn.Module, batch: Batch, x0: torch.Tensor, tau: torch.T
     return loss
 
 
+def loss_label(objective_name: str, frame_difference_weight: float = 0.0) -> str:
+    """What the logged loss is, for the plot's axis."""
+    if objective_name == "ddpm_x0":
+        return "DDPM x0 loss"
+    if frame_difference_weight > 0:
+        return f"eq. 1 + {frame_difference_weight:g} x frame-difference loss"
+    return "flow-matching loss (eq. 1)"
+
+
 def plot_losses(log_path: Path, plot_path: Path, ylabel: str = "flow-matching loss (eq. 1)") -> Path:
     """loss.csv -> loss.png (log scale)."""
     import matplotlib
@@ -414,8 +423,7 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
     bar.close()
     write_checkpoint()
     if dist_info.is_main:
-        plot_losses(log_path, plot_path, "DDPM x0 loss" if objective(model) == "ddpm_x0" else
-                    "flow-matching loss (eq. 1)")
+        plot_losses(log_path, plot_path, loss_label(objective(model), config.frame_difference_weight))
     if dist_info.world_size > 1:  # leave together: a rank that exits while another still talks aborts gloo
         import torch.distributed as dist
 

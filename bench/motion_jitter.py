@@ -12,7 +12,6 @@ about 0.04 m a frame (30 fps); frame-to-frame noise in a model's output shows as
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -33,11 +32,12 @@ def shake(pose_aa: np.ndarray, trans: np.ndarray, fps: float) -> tuple[float, fl
 def data_shake(data: Path, word: str, limit: int = 400) -> tuple[float, float, int]:
     """Medians of `shake` over the dataset's clips whose first narration contains `word`."""
     from engine.data.clip import read_clip
+    from engine.data.dataset import read_manifest
 
-    manifest = json.loads((data / "manifest.json").read_text())
+    manifest = read_manifest(data)
     rows = []
-    for entry in manifest["clips"][:limit]:
-        clip = read_clip(data / entry["path"], load_frames=False)
+    for entry in manifest.entries[:limit]:
+        clip = read_clip(manifest.root / entry.path, load_frames=False)
         if clip.texts and word in clip.texts[0].text:
             rows.append(shake(clip.pose_aa, clip.trans, clip.fps))
     if not rows:

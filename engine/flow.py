@@ -46,6 +46,11 @@ def hold_visible(x: Tensor, visible_mask: Tensor | None, visible_values: Tensor 
     return torch.where(visible_mask.bool()[..., None], visible_values.to(x), x)
 
 
+def _predicted_frames(predict_mask: Tensor, padding_mask: Tensor, dtype: torch.dtype) -> Tensor:
+    """w_t p_t (B, T) as numbers: the frames a loss counts (predicted and not padding)."""
+    return predict_mask.to(dtype) * padding_mask.to(dtype)
+
+
 def flow_matching_loss(
     v_pred: Tensor, x0: Tensor, x1: Tensor, predict_mask: Tensor, padding_mask: Tensor, eps: float = 1e-6
 ) -> Tensor:
@@ -57,7 +62,7 @@ def flow_matching_loss(
     Each sample weighs the same whatever its number of predicted frames; a sample
     with none predicted contributes 0.
     """
-    weight = predict_mask.to(v_pred.dtype) * padding_mask.to(v_pred.dtype)  # (B, T) w_t p_t
+    weight = _predicted_frames(predict_mask, padding_mask, v_pred.dtype)  # (B, T) w_t p_t
     squared = (v_pred - (x1 - x0)).square().sum(dim=-1)  # (B, T) ||v_t - u_t||^2
     n_features = v_pred.shape[-1]
     per_sample = (weight * squared).sum(dim=1) / (n_features * weight.sum(dim=1) + eps)  # (B,)
@@ -76,7 +81,7 @@ def frame_difference_loss(
     (the conditional mean of x1 - x0 makes both smallest), but weighs the part of the
     error that changes from one frame to the next, which the sampler integrates into
     motion that shakes. Shapes as flow_matching_loss."""
-    weight = predict_mask.to(v_pred.dtype) * padding_mask.to(v_pred.dtype)  # (B, T)
+    weight = _predicted_frames(predict_mask, padding_mask, v_pred.dtype)  # (B, T) m_t
     pairs = weight[:, 1:] * weight[:, :-1]  # (B, T-1)
     error = v_pred - (x1 - x0)  # (B, T, F)
     squared = (error[:, 1:] - error[:, :-1]).square().sum(dim=-1)  # (B, T-1)

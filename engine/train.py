@@ -223,11 +223,11 @@ def training_loss(model: nn.Module, batch: Batch, x0: torch.Tensor, tau: torch.T
         return ddpm_x0_loss(x1_hat.float(), x1, batch.predict_mask, batch.padding_mask)
     x_tau = hold_visible(interpolate(x0, x1, tau), batch.cond.motion_visible, x1)
     with torch.autocast("cuda", dtype=torch.bfloat16, enabled=x1.device.type == "cuda"):
-        v = model(x_tau, tau, batch.cond)
-    loss = flow_matching_loss(v.float(), x0, x1, batch.predict_mask, batch.padding_mask)
+        v = model(x_tau, tau, batch.cond).float()
+    loss = flow_matching_loss(v, x0, x1, batch.predict_mask, batch.padding_mask)
     if frame_difference_weight > 0:
         loss = loss + frame_difference_weight * frame_difference_loss(
-            v.float(), x0, x1, batch.predict_mask, batch.padding_mask)
+            v, x0, x1, batch.predict_mask, batch.padding_mask)
     return loss
 
 

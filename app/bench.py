@@ -155,7 +155,7 @@ def bench_encoders(repeats: int) -> dict[str, float]:
 
 
 def bench_quality_vs_steps(repeats: int) -> dict[str, float]:
-    from app.bench_quality import bench_quality
+    from app.bench_quality import QUICK_SETTINGS, bench_quality
     from engine.checkpoint import shipped_checkpoint_dir
     from engine.errors import CheckpointError
 
@@ -164,19 +164,21 @@ def bench_quality_vs_steps(repeats: int) -> dict[str, float]:
     except CheckpointError as exc:
         print(f"  skipped: {exc}")
         return {}
-    return bench_quality(n_clips=max(2, repeats // 2 + 1) if repeats < 15 else 12)
+    if repeats < 15:  # --quick: one clip, the evaluation sampler and the interactive ones (with their references)
+        return bench_quality(n_clips=1, settings=QUICK_SETTINGS)
+    return bench_quality(n_clips=12)
 
 
 def bench_live_session(repeats: int, duration_s: float | None = None) -> dict[str, float]:
     from app.bench_live import bench_live
 
-    return bench_live(duration_s or (15.0 if repeats < 15 else 60.0))
+    return bench_live(duration_s or (10.0 if repeats < 15 else 60.0))
 
 
 def bench_remote_session(repeats: int) -> dict[str, float]:
     from app.bench_remote import bench_remote
 
-    return bench_remote(16.0 if repeats < 15 else 60.0)
+    return bench_remote(10.0 if repeats < 15 else 60.0)
 
 
 SECTIONS = ("motion", "model", "synth", "encoders", "robot", "control", "quality", "live", "remote")

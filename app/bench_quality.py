@@ -28,6 +28,9 @@ SETTINGS: tuple[SamplerSetting, ...] = tuple(dict.fromkeys((
     SamplerSetting("euler", 50, 2.5), SamplerSetting("euler", 8, 2.5), SamplerSetting("euler", 5, 2.5),
     SamplerSetting("euler", 4, 2.5), *INTERACTIVE_SAMPLER.values(),
 )))  # every guidance scale has its 50-step Euler setting: the reference of gen_drift_mm
+# `egoprimo bench --quick`: the evaluation sampler and the interactive ones, each beside its 50-step reference
+QUICK_SETTINGS: tuple[SamplerSetting, ...] = tuple(dict.fromkeys((
+    EVALUATION_SAMPLER, SamplerSetting("euler", 50, 2.5), *INTERACTIVE_SAMPLER.values())))
 WORLD_SEED = 0
 
 

@@ -268,13 +268,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = _add(sub, "bench", help="benchmarks: kinematics, model, encoders, robot, the live app, Zenoh and the "
                                     "browser view")
-    bench.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
+    bench.add_argument("--quick", action="store_true", help="a smoke run: 3 repeats, one clip and only the "
+                                                             "evaluation and interactive samplers for quality, 10 s "
+                                                             "live and remote sessions")
     bench.add_argument("--out", type=Path, help="also write the results as JSON here")
     bench.add_argument("--only", default="", help="comma-separated sections: motion, model, synth, encoders, robot, "
                                                   "control, quality, live, remote (Zenoh prompt-to-motion and "
                                                   "the view's update rate with a headless Chromium; default: all)")
     bench.add_argument("--live-duration", type=float, help="simulated seconds of the live session (default 60; "
-                                                           "15 with --quick; the 10-minute memory run is 600)")
+                                                           "10 with --quick; the 10-minute memory run is 600)")
     return parser
 
 

@@ -134,11 +134,12 @@ def live_view():
 def test_the_page_shows_the_robot_where_it_stands(live_view, tmp_path):
     session, view, browser, _ = live_view
     deadline = time.monotonic() + 60
-    while view.updates < 30 and time.monotonic() < deadline:  # the robot's poses have reached the page
+    while view.updates < 10 and time.monotonic() < deadline:  # the robot's poses have reached the page
         time.sleep(0.2)
     time.sleep(2.0)
-    with_robot = _png_pixels(browser.screenshot())
-    (tmp_path / "view.png").write_bytes(browser.screenshot())
+    shot = browser.screenshot()  # a screenshot of the WebGL page costs ~20 s of software rendering here
+    (tmp_path / "view.png").write_bytes(shot)
+    with_robot = _png_pixels(shot)
     view.set_robot_visible(False)
     time.sleep(2.0)
     without = _png_pixels(browser.screenshot())

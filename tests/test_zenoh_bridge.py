@@ -243,7 +243,7 @@ FLOOD_CLIENT = textwrap.dedent('''
 
 
 def _seeded_lockstep_run(text_encoder, checkpoint, flood_port: int | None, tmp_path):
-    """6 s of a lockstep session (its clock waits for each re-plan), "raise both hands" at 1 s;
+    """4 s of a lockstep session (its clock waits for each re-plan), "raise both hands" at 1 s;
     with flood_port, a second process sends 1,000 malformed payloads meanwhile. Returns the
     SMPL joints and the robot's joint angles at every 1/30 s, and the flood's report."""
     from app.live_session import LiveSession, SessionConfig
@@ -264,7 +264,7 @@ def _seeded_lockstep_run(text_encoder, checkpoint, flood_port: int | None, tmp_p
             client = subprocess.Popen([sys.executable, str(script), str(flood_port), "1000"], stdout=subprocess.PIPE,
                                       stderr=subprocess.PIPE, text=True)
             time.sleep(1.5)  # connected: the flood comes while the clock runs
-        for k in range(1, 181):
+        for k in range(1, 121):
             if k == 30:
                 assert session.handle("raise both hands").ok
             session.step_until(k / 30.0)

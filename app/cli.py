@@ -169,6 +169,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--frame-difference-weight", type=float, default=0.0, metavar="W",
                        help="add W times a loss on the error's frame-to-frame change beside eq. 1 (engine/flow.py: "
                             "same optimum, less jittery motion); default 0, eq. 1 exactly")
+    train.add_argument("--image-grid", type=int, default=None, metavar="G",
+                       help="give each ego frame G x G spatial image tokens beside its pooled one (where the ball is "
+                            "in the view); default: the preset's (0 for small). With --init from a model without "
+                            "them, the new tokens start as copies of the frame token. Not for uniegomotion")
     train.add_argument("--ckpt-every", type=int, default=1000, help="checkpoint every N steps (default 1000)")
     train.add_argument("--log-every", type=int, default=10, help="log the loss every N steps (default 10)")
 
@@ -365,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
             return train_command(args.data, args.preset, args.out, args.steps, args.resume, args.init, args.device,
                                  args.threads, args.batch_size, args.lr, args.seed, args.ckpt_every, args.log_every,
                                  args.lr_schedule, args.model, mirror=not args.no_mirror,
-                                 frame_difference_weight=args.frame_difference_weight)
+                                 frame_difference_weight=args.frame_difference_weight, image_grid=args.image_grid)
         if name == "train-evaluator":
             from app.train_evaluator_command import train_evaluator_command
 

@@ -2,20 +2,28 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from engine.batching import parse_data_source
 from engine.checkpoint import ALL_MODELS
-from engine.train import TrainConfig, train
+from engine.model import ModelConfig
+from engine.train import TrainConfig, TrainConfigError, train
 
 
 def train_command(data: list[str], preset: str, out: Path, steps: int | None, resume: bool, init: Path | None,
                   device: str = "cpu", threads: int | None = None, batch_size: int = 16, lr: float = 5e-5,
                   seed: int = 0, ckpt_every: int = 1000, log_every: int = 10,
                   lr_schedule: str = "constant", model: str = "triple", mirror: bool = True,
-                  frame_difference_weight: float = 0.0) -> int:
+                  frame_difference_weight: float = 0.0, image_grid: int | None = None) -> int:
     sources = tuple(parse_data_source(d) for d in data)
-    config = TrainConfig(data=sources, preset=preset, model_class=ALL_MODELS[model].__name__,
+    model_class = ALL_MODELS[model]
+    sized = None
+    if image_grid is not None:
+        if not isinstance(model_class.presets[preset], ModelConfig):
+            raise TrainConfigError(f"--image-grid: {model} reads pooled image features only; leave it out")
+        sized = dataclasses.replace(model_class.presets[preset], image_grid=image_grid)  # ModelConfig checks G
+    config = TrainConfig(data=sources, preset=preset, model_class=model_class.__name__, model=sized,
                          steps=steps or TrainConfig.steps, batch_size=batch_size,
                          lr=lr, lr_schedule=lr_schedule, seed=seed, device=device, threads=threads, ckpt_every=ckpt_every,
                          log_every=log_every, mirror_left_right=mirror,

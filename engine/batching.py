@@ -117,25 +117,41 @@ def _default_image_encoder(cache):
     return ImageEncoder(cache=cache)
 
 
-def pooled_ego_features(clip: Clip, image_encoder_factory) -> np.ndarray | None:
-    """(N, 1280) one vector per ego frame: the clip's own features (grid cells averaged)
-    when it has them, else the image encoder's; None without ego frames."""
+def ego_tokens(clip: Clip, image_encoder_factory, grid: int = 0) -> np.ndarray | None:
+    """(N, 1 + grid*grid, 1280): the image tokens of each ego frame, None without ego frames.
+
+    grid 0: one token, the frame's pooled features (the encoder's, or the mean of the cells
+    of a clip's own (N, G, G, 1280) features). grid g > 0 (a model with image_grid=g): the
+    g x g cells row-major (the encoder's adaptive pooling of its 7 x 7 map, or a clip's own
+    (N, g, g, 1280) features) after their mean, the frame token, so frames and features
+    the clip brings make the same tokens."""
     if clip.ego_features is not None:
         feats = np.asarray(clip.ego_features, np.float32)
-        feats = feats.reshape(len(feats), -1, feats.shape[-1]).mean(axis=1)  # (N, ..., D) -> (N, D)
         if feats.shape[-1] != IMAGE_DIM:
             raise ManifestError(None, "ego_features",
                                 f"features of width {feats.shape[-1]}; the model takes {IMAGE_DIM}")
-        return feats
-    if clip.ego_frames is None:
+        if not grid:
+            return feats.reshape(len(feats), -1, IMAGE_DIM).mean(axis=1, keepdims=True)  # (N, ..., D) -> (N, 1, D)
+        if feats.shape[1:] != (grid, grid, IMAGE_DIM):
+            raise ManifestError(None, "ego_features",
+                                f"features of shape {feats.shape[1:]} per frame; this model (image_grid={grid}) reads "
+                                f"({grid}, {grid}, {IMAGE_DIM}) cells: give the frames instead, or features of that grid")
+        cells = feats
+    elif clip.ego_frames is None:
         return None
-    return image_encoder_factory().encode(clip.ego_frames).pooled
+    elif not grid:
+        return image_encoder_factory().encode(clip.ego_frames).pooled[:, None]  # (N, 1, D)
+    else:
+        cells = image_encoder_factory().encode(clip.ego_frames, grid=grid).grid  # (N, g, g, D)
+    cells = cells.reshape(len(cells), grid * grid, IMAGE_DIM)  # n g h d -> n (g h) d
+    return np.concatenate((cells.mean(axis=1, keepdims=True), cells), axis=1)  # (N, 1 + g*g, D)
 
 
 def precompute_ego_features(dataset_dir: str | os.PathLike[str], cache, image_encoder=None,
-                            progress: bool = True) -> int:
+                            progress: bool = True, grid: int = 0) -> int:
     """Encode the ego frames of every clip of a dataset into `cache` (a FeatureCache) once,
-    so training reads them back instead (~23 ms a frame on 2 cores). Returns the number of
+    so training reads them back instead (~23 ms a frame on 2 cores); grid: the model's
+    image_grid (its cells are cached beside the pooled features). Returns the number of
     frames encoded or found; clips carrying their own ego_features are skipped."""
     manifest = read_manifest(dataset_dir)
     encoder = image_encoder or _default_image_encoder(cache)
@@ -146,7 +162,7 @@ def precompute_ego_features(dataset_dir: str | os.PathLike[str], cache, image_en
             continue
         clip = read_clip(manifest.clip_path(entry))
         if clip.ego_features is None and clip.ego_frames is not None:
-            encoder.encode(clip.ego_frames)
+            encoder.encode(clip.ego_frames, grid=grid)
             frames += len(clip.ego_frames)
             bar.set_postfix(frames=frames, cached=cache.hits if cache is not None else 0)
     return frames
@@ -162,7 +178,7 @@ class WindowRecord:
     features: np.ndarray  # (n_valid, 205) egoprimo-motion-v1, canonical frame
     head_cue: np.ndarray | None  # (n_valid, 18), or None without a head pose
     image_times_s: np.ndarray  # (N,) seconds from the window's first frame
-    image_pooled: np.ndarray | None  # (N, 1280), or None without ego frames
+    image_tokens: np.ndarray | None  # (N, 1 + g*g, 1280) (see ego_tokens), or None without ego frames
     text_ids: tuple[int, ...]  # rows of TrainingData's text table: alternative captions of these frames
     clip_path: str
     segments: tuple[WindowRecord, ...] = ()  # one crop per narrated moment (a crop has none of its own)
@@ -251,12 +267,14 @@ class TrainingData:
 
     @classmethod
     def load(cls, sources, split: str = "train", t_max: int = T_MAX, cache=None,
-             text_encoder=None, image_encoder=None, progress: bool = True, mirror: bool = True) -> TrainingData:
+             text_encoder=None, image_encoder=None, progress: bool = True, mirror: bool = True,
+             image_grid: int = 0) -> TrainingData:
         """Read every clip of `split` of each source, window it and encode its conditions.
 
         cache: a FeatureCache for text and image features (None: no cache). Encoders are
         built only when a clip needs them, unless given. mirror: also a mirrored copy of
-        each window whose captions say left or right (module doc)."""
+        each window whose captions say left or right (module doc). image_grid: the model's
+        (the image tokens of each frame, see ego_tokens)."""
         encoders: dict = {}
 
         def image_factory():
@@ -274,7 +292,7 @@ class TrainingData:
             recs = []
             for entry in tqdm(entries, desc=f"reading {source.path}", unit="clip", disable=not progress):
                 clip = read_clip(manifest.clip_path(entry))
-                ego = pooled_ego_features(clip, image_factory)
+                ego = ego_tokens(clip, image_factory, image_grid)
                 for w in windows(clip, t_max):
                     recs.append(window_record(w, clip, ego, sentences, str(manifest.clip_path(entry))))
                     mirrored = mirrored_window(w) if mirror else None
@@ -294,12 +312,12 @@ class TrainingData:
         """Normalisation statistics of every window of the mixture (each in its own canonical frame),
         or of those with ego frames only."""
         return Normalizer.from_features(r.features for recs in self.records for r in recs
-                                        if not ego_windows_only or r.image_pooled is not None)
+                                        if not ego_windows_only or r.image_tokens is not None)
 
     def ego_windows(self) -> list[np.ndarray]:
         """Per dataset, the indices (int64) of its windows with ego frames."""
         if self._ego_windows is None:
-            self._ego_windows = [np.array([i for i, r in enumerate(recs) if r.image_pooled is not None], np.int64)
+            self._ego_windows = [np.array([i for i, r in enumerate(recs) if r.image_tokens is not None], np.int64)
                                  for recs in self.records]
         return self._ego_windows
 
@@ -352,14 +370,11 @@ class TrainingData:
 
     def collate(self, specs: list[SampleSpec], normalizer: Normalizer, config: ModelConfig) -> Batch:
         """Stack samples into a Batch: masks from engine.tasks, features normalised and padded."""
-        if config.image_grid:
-            raise DataMixtureError(
-                "training with image grid tokens (image_grid > 0) is not built yet; use image_grid=0")
         T, N, L = self.t_max, config.max_image_frames, max(1, self.texts.tokens.shape[1])
-        B = len(specs)
+        B, K, g = len(specs), config.image_tokens_per_frame, config.image_grid
         x1 = np.zeros((B, T, config.motion_dim), np.float32)
         cue = np.zeros((B, T, config.head_cue_dim), np.float32)
-        image = np.zeros((B, N, IMAGE_DIM), np.float32)
+        image = np.zeros((B, N, K, IMAGE_DIM), np.float32)  # the frame token, then g*g cells
         image_times = np.tile(np.arange(N, dtype=np.float32) / 10.0, (B, 1))
         text_tokens = np.zeros((B, L, config.text_token_dim), np.float32)
         text_mask = np.ones((B, L), bool)
@@ -372,12 +387,16 @@ class TrainingData:
             n = r.n_valid
             times = r.image_times_s[:N]
             m = task_masks(spec.task, n, T, times, has_text=spec.text_id is not None,
-                           has_ego=r.image_pooled is not None and spec.show_ego, has_head=r.head_cue is not None)
+                           has_ego=r.image_tokens is not None and spec.show_ego, has_head=r.head_cue is not None)
             x1[b, :n] = normalizer.normalize(r.features)
             if r.head_cue is not None:
                 cue[b, :n] = r.head_cue
-            if r.image_pooled is not None:
-                image[b, : len(times)] = r.image_pooled[:N]
+            if r.image_tokens is not None:
+                if r.image_tokens.shape[1] != K:
+                    raise DataMixtureError(
+                        f"{r.clip_path}: its frames were encoded as {r.image_tokens.shape[1]} image tokens each, "
+                        f"the model (image_grid={g}) reads {K}: load the data with image_grid={g}")
+                image[b, : len(times)] = r.image_tokens[:N]
                 image_times[b, : len(times)] = times
             image_visible[b, : len(times)] = m.image_visible
             if spec.text_id is not None:
@@ -392,7 +411,8 @@ class TrainingData:
         cond = Conditions(
             padding_mask=padding, motion_visible=t(masks["motion_visible"]), motion_values=t(x1),
             head_cue=t(cue), head_visible=t(masks["head_visible"]),
-            image_pooled=t(image), image_times_s=t(image_times), image_visible=t(image_visible),
+            image_pooled=t(np.ascontiguousarray(image[:, :, 0])), image_times_s=t(image_times), image_visible=t(image_visible),
+            image_grid=t(image[:, :, 1:].reshape(B, N, g, g, IMAGE_DIM)) if g else None,
             text_tokens=t(text_tokens), text_token_mask=t(text_mask), text_pooled=t(text_pooled),
             text_visible=t(text_visible),
         )
@@ -426,19 +446,20 @@ def mirrored_window(window: Window) -> Window | None:
 
 def window_record(window: Window, clip: Clip, ego: np.ndarray | None, sentences: dict[str, int], path: str,
                   crops: bool = True) -> WindowRecord:
-    """A window's features, conditions and captions; `crops`: with one crop per narrated moment
-    that is at least MIN_SEGMENT_S long and shorter than the window."""
+    """A window's features, conditions and captions; ego: the clip's (N, K, 1280) image tokens
+    (ego_tokens); `crops`: with one crop per narrated moment that is at least MIN_SEGMENT_S
+    long and shorter than the window."""
     feats = window_features(window)
     cue = head_cue(feats.head_pose_canon) if feats.head_pose_canon is not None else None
     t0 = window.start_frame / clip.fps
     times = np.zeros(0, np.float32)
-    pooled = None
+    tokens = None
     if ego is not None and clip.ego_times_s is not None:
         t1 = (window.start_frame + window.n_valid - 1) / clip.fps
         keep = np.nonzero((clip.ego_times_s >= t0 - 1e-6) & (clip.ego_times_s <= t1 + 1e-6))[0]
         if len(keep):
             times = (clip.ego_times_s[keep] - t0).astype(np.float32)
-            pooled = ego[keep[0]: keep[-1] + 1]  # ego times are sorted: a view, not a copy
+            tokens = ego[keep[0]: keep[-1] + 1]  # ego times are sorted: a view, not a copy
     ids = tuple(sentences.setdefault(text, len(sentences)) for text in window_captions(window.clip.texts))
     segments = []
     if crops:
@@ -448,4 +469,4 @@ def window_record(window: Window, clip: Clip, ego: np.ndarray | None, sentences:
                 texts=[TextSegment(0.0, (b - a - 1) / fps, t) for t in paraphrases])
             crop = Window(frames, window.start_frame + a, window.t_max)
             segments.append(window_record(crop, clip, ego, sentences, path, crops=False))
-    return WindowRecord(feats.features, cue, times, pooled, ids, path, tuple(segments))
+    return WindowRecord(feats.features, cue, times, tokens, ids, path, tuple(segments))

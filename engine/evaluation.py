@@ -245,11 +245,18 @@ class EvalClip:
     """A clip of the split at 30 fps, ready to condition on (ego frames encoded once)."""
 
     name: str
-    clip: Clip
+    clip: Clip  # its ego frames replaced by their pooled features
     gt_joints: np.ndarray  # (T, 24, 3) world m
     prompt: str | None
     skills: tuple[str, ...]
     contacts: tuple[Contact, ...]
+    ego_cells: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)  # grid g -> (N, g, g, 1280)
+
+    def for_grid(self, grid: int) -> Clip:
+        """The clip as a model with image_grid `grid` reads it (engine.batching.ego_tokens)."""
+        if not grid or grid not in self.ego_cells:
+            return self.clip
+        return self.clip.replace(ego_features=self.ego_cells[grid])
 
 
 def prompt_of(clip: Clip) -> str | None:
@@ -335,10 +342,11 @@ def find_contacts(clip: Clip, gt_joints: np.ndarray, interactions=None) -> tuple
 
 
 def load_eval_clips(data_dir: str | Path, split: str = "test", samples: int | None = None,
-                    image_encoder=None, progress: bool = True) -> list[EvalClip]:
+                    image_encoder=None, progress: bool = True, image_grids: tuple[int, ...] = ()) -> list[EvalClip]:
     """The clips of a dataset's split (the first `samples` in manifest order), at 30 fps,
-    their ego frames encoded once (pooled EfficientNet-Lite0 features) so every method,
-    task and seed reuses them."""
+    their ego frames encoded once (pooled EfficientNet-Lite0 features, and the cells of
+    each grid in `image_grids`, for models with image grid tokens) so every method, task
+    and seed reuses them."""
     from tqdm import tqdm
 
     root = Path(data_dir)
@@ -354,17 +362,20 @@ def load_eval_clips(data_dir: str | Path, split: str = "test", samples: int | No
     out = []
     for entry in tqdm(entries, desc=f"clips of {root.name}/{split}", unit="clip", disable=not progress):
         clip = resample_clip(read_clip(manifest.clip_path(entry)), MOTION_FPS)
+        cells = {}
         if clip.ego_frames is not None and clip.ego_features is None:
             if image_encoder is None:
                 from engine.encoders import ImageEncoder
 
                 image_encoder = ImageEncoder()
+            for grid in sorted({g for g in image_grids if g}):
+                cells[grid] = np.asarray(image_encoder.encode(clip.ego_frames, grid=grid).grid, np.float32)
             pooled = image_encoder.encode(clip.ego_frames).pooled  # (N, 1280)
             clip = clip.replace(ego_frames=None, ego_features=np.asarray(pooled, np.float32))
         gt = np.asarray(sk.joints_from_pose(clip.pose_aa.astype(np.float64), clip.trans.astype(np.float64)))
         interactions = _synth_interactions(manifest.root, entry.path, clip)
         out.append(EvalClip(entry.path, clip, gt, prompt_of(clip), skills_of(clip),
-                            find_contacts(clip, gt, interactions)))
+                            find_contacts(clip, gt, interactions), cells))
     return out
 
 
@@ -633,7 +644,8 @@ def evaluate(methods: Sequence[Method], data_dir: str | Path, config: EvalConfig
         evaluator_text = str(getattr(evaluator, "path", None) or "<in memory>")
     else:
         evaluator, evaluator_text = load_optional_evaluator(evaluator_dir)
-    clips = load_eval_clips(data_dir, config.split, config.effective_samples, progress=progress)
+    grids = tuple(int(getattr(c.model_config, "image_grid", 0)) for c in loaded.values())
+    clips = load_eval_clips(data_dir, config.split, config.effective_samples, progress=progress, image_grids=grids)
 
     from engine.encoders import TextEncoder
 
@@ -648,7 +660,8 @@ def evaluate(methods: Sequence[Method], data_dir: str | Path, config: EvalConfig
         n = min(clip.clip.n_frames, t_max)
         bar.set_postfix_str(f"{method.name} {task} {clip.name}")
         try:
-            pred = generate_motion(ckpt, clip.prompt, clip.clip, task=task, steps=config.effective_steps, seed=seed,
+            pred = generate_motion(ckpt, clip.prompt, clip.for_grid(ckpt.model_config.image_grid), task=task,
+                                   steps=config.effective_steps, seed=seed,
                                    duration_s=n / MOTION_FPS, text_encoder=text_encoder)
         except GenerateError as exc:
             skipped.append({"method": method.name, "task": task, "clip": clip.name, "seed": seed, "reason": str(exc)})

@@ -38,7 +38,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from engine.batching import DataSource, SampleSpec, TextTable, TrainingData, window_record, pooled_ego_features
+from engine.batching import DataSource, SampleSpec, TextTable, TrainingData, ego_tokens, window_record
 from engine.checkpoint import LoadedCheckpoint
 from engine.data.clip import Clip, TextSegment, validate_clip
 from engine.data.dataset import Window, slice_clip, window_features
@@ -156,7 +156,7 @@ def generate_motion(
 
         seen = _visible_ego_clip(window.clip, task, config.t_max)  # only the ego frames the task shows are encoded
         seen_window = Window(seen, 0, config.t_max)
-        ego = pooled_ego_features(seen, image_factory)
+        ego = ego_tokens(seen, image_factory, config.image_grid)
         record = window_record(seen_window, seen, ego, {}, "<clip>", crops=False)
         T_world_canon = window_features(window).T_world_canon
     else:

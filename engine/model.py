@@ -103,6 +103,9 @@ class ModelConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 0:
                 raise ModelConfigError(f"ModelConfig.{name} must be an int >= 0, got {value!r}")
+        if self.image_grid > 7:
+            raise ModelConfigError(f"ModelConfig.image_grid={self.image_grid}: the image encoder's final map is 7 x 7, "
+                                   f"so a grid has at most 7 x 7 cells")
         if self.n_triple_blocks + self.n_single_blocks < 1:
             raise ModelConfigError("ModelConfig needs at least one block, got n_triple_blocks=0 and n_single_blocks=0")
         if self.width % self.heads:

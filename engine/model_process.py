@@ -112,13 +112,16 @@ class InProcessModel:
         self._calls.cancel_all()
 
     def encode_image(self, image: np.ndarray) -> np.ndarray:
-        """(H, W, 3) uint8 RGB -> (1280,) float32 pooled EfficientNet-Lite0 features."""
+        """(H, W, 3) uint8 RGB -> float32 EfficientNet-Lite0 features: (1280,) pooled, or the
+        (g, g, 1280) cells for a model with image_grid g (its frame token is their mean)."""
+        grid = self.checkpoint.model_config.image_grid
         with self._lock:
             if self._image_encoder is None:
                 from engine.encoders import ImageEncoder
 
                 self._image_encoder = ImageEncoder()
-            return np.asarray(self._image_encoder.encode(np.asarray(image)[None]).pooled[0], np.float32)
+            encoded = self._image_encoder.encode(np.asarray(image)[None], grid=grid)
+            return np.asarray(encoded.grid[0] if grid else encoded.pooled[0], np.float32)
 
     def close(self) -> None:
         pass

@@ -193,7 +193,7 @@ class EgoBuffer:
 
     def __init__(self, span_s: float, encode: Callable[[np.ndarray], np.ndarray], max_pending: int = 8):
         self.span_s = float(span_s)
-        self._encode = encode  # (H, W, 3) uint8 RGB -> (1280,) features
+        self._encode = encode  # (H, W, 3) uint8 RGB -> (1280,) features, or (g, g, 1280) cells (a grid model)
         self._lock = threading.Lock()
         self._frames: collections.deque[tuple[float, np.ndarray]] = collections.deque()
         self._heads: collections.deque[tuple[float, np.ndarray]] = collections.deque()
@@ -220,9 +220,10 @@ class EgoBuffer:
         self._pending.put((float(t_s), image))
 
     def push_features(self, t_s: float, features: np.ndarray) -> None:
-        """A frame already encoded (a recorded session, a clip's cached features): (1280,)."""
+        """A frame already encoded (a recorded session, a clip's cached features): (1280,), or
+        (g, g, 1280) cells for a model with image_grid g."""
         with self._lock:
-            self._frames.append((float(t_s), np.asarray(features, np.float32).reshape(-1)))
+            self._frames.append((float(t_s), np.asarray(features, np.float32)))
             self._trim(self._frames, float(t_s))
 
     def push_head(self, t_s: float, pose7: np.ndarray) -> None:
@@ -234,7 +235,7 @@ class EgoBuffer:
             self._trim(self._heads, float(t_s))
 
     def frames_between(self, t0_s: float, t1_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """(N,) times and (N, 1280) features of the encoded frames with t0 <= t <= t1."""
+        """(N,) times and (N, 1280) (or (N, g, g, 1280)) features of the encoded frames with t0 <= t <= t1."""
         with self._lock:
             items = [(t, f) for t, f in self._frames if t0_s - 1e-6 <= t <= t1_s + 1e-6]
         if not items:

@@ -266,25 +266,33 @@ def plot_losses(log_path: Path, plot_path: Path, ylabel: str = "flow-matching lo
 
 def can_init_from(source: ModelConfig, target: ModelConfig) -> bool:
     """Whether a model of config `source` can start a model of config `target`: the same
-    config, or one that only adds MiniLM's embedding-layer text features (text_word_tokens)."""
+    config, or one that only adds MiniLM's embedding-layer text features (text_word_tokens)
+    and/or image grid cells to a model without them (image_grid 0 -> g)."""
     if type(source) is not type(target):
         return False
-    if not isinstance(source, ModelConfig):  # other model classes have no text_word_tokens
+    if not isinstance(source, ModelConfig):  # other model classes have neither
         return source == target
-    return dataclasses.replace(source, text_word_tokens=target.text_word_tokens) == target and (
-        source.text_word_tokens <= target.text_word_tokens)
+    widened = dataclasses.replace(source, text_word_tokens=target.text_word_tokens, image_grid=target.image_grid)
+    return widened == target and source.text_word_tokens <= target.text_word_tokens and (
+        source.image_grid in (0, target.image_grid))
 
 
-def widened_text_input(state: dict, source: ModelConfig, target: ModelConfig) -> dict:
-    """A state dict of `source` fitted to `target` (see can_init_from): the text input projection
-    gains zero columns for the embedding-layer features, so the fine-tune starts from exactly the
-    source model's outputs and learns how much to read them."""
-    if not isinstance(source, ModelConfig) or source.text_token_dim == target.text_token_dim:
+def fitted_state(state: dict, source: ModelConfig, target: ModelConfig) -> dict:
+    """A state dict of `source` fitted to `target` (see can_init_from). The text input
+    projection gains zero columns for the embedding-layer features, so the fine-tune starts
+    from the source model's reading of the text; new grid cells start with the frame
+    token's slot embedding (they go through the same image projection), as if each cell
+    were the frame seen again, and learn their own."""
+    if not isinstance(source, ModelConfig):
         return state
     state = dict(state)
-    weight = state["embed.text_in.weight"]  # (D, 384)
-    state["embed.text_in.weight"] = torch.cat(
-        (weight, weight.new_zeros(weight.shape[0], target.text_token_dim - source.text_token_dim)), dim=1)
+    if source.text_token_dim != target.text_token_dim:
+        weight = state["embed.text_in.weight"]  # (D, 384)
+        state["embed.text_in.weight"] = torch.cat(
+            (weight, weight.new_zeros(weight.shape[0], target.text_token_dim - source.text_token_dim)), dim=1)
+    if source.image_tokens_per_frame != target.image_tokens_per_frame:
+        slot = state["embed.image_slot_embed"]  # (1, D)
+        state["embed.image_slot_embed"] = slot[:1].expand(target.image_tokens_per_frame, -1).clone()  # (1 + g*g, D)
     return state
 
 
@@ -323,13 +331,14 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
             raise CheckpointError(Path(init) / CONFIG_NAME, "model_config",
                                   f"--init has a {type(loaded.model).__name__} {loaded.model_config}, not the "
                                   f"--preset {config.preset} {config.model_class}; pass the checkpoint's preset")
-        model.load_state_dict(widened_text_input(loaded.model.state_dict(), loaded.model_config, model_config))
+        model.load_state_dict(fitted_state(loaded.model.state_dict(), loaded.model_config, model_config))
         normalizer = loaded.normalizer  # fine-tuning keeps the statistics the weights were trained with
     if data is None:
         from engine.encoders import FeatureCache
 
         data = TrainingData.load(config.data, t_max=model_config.t_max, progress=progress and dist_info.is_main,
-                                 cache=FeatureCache(config.cache_dir), mirror=config.mirror_left_right)
+                                 cache=FeatureCache(config.cache_dir), mirror=config.mirror_left_right,
+                                 image_grid=model_config.image_grid)
     model.to(device)
     ema = copy.deepcopy(model).requires_grad_(False).eval()
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)

@@ -74,8 +74,8 @@ def test_the_papers_mixture_is_expressible():
 def test_windows_streams_and_texts(data):
     assert data.n_windows == 3
     first, second = data.records[0][0], data.records[0][1]
-    assert first.image_pooled is not None and first.image_pooled.shape == (len(first.image_times_s), 1280)
-    assert second.image_pooled is None and second.head_cue.shape == (T - 4, 18)
+    assert first.image_tokens is not None and first.image_tokens.shape == (len(first.image_times_s), 1, 1280)
+    assert second.image_tokens is None and second.head_cue.shape == (T - 4, 18)
     # clip 0's two moments caption its window in time order, and the shorter one is also a crop of its own
     assert len(first.text_ids) == 1 and data.texts.pooled.shape == (4, 384)
     assert len(first.segments) == 1 and not second.segments
@@ -110,7 +110,7 @@ def test_a_crop_is_exactly_its_moment(tmp_path, cache):
     expected = window_features(Window(slice_clip(clip, 20, 60), 20, T))
     assert crop.n_valid == 40 and np.allclose(crop.features, expected.features)
     assert np.all((crop.image_times_s >= 0) & (crop.image_times_s <= 39 / fps + 1e-6))
-    assert len(crop.image_pooled) == len(crop.image_times_s) and crop.image_pooled.base is not None  # a view
+    assert len(crop.image_tokens) == len(crop.image_times_s) and crop.image_tokens.base is not None  # a view
     assert crop.text_ids != window.text_ids and len(sentences) == 2
     specs = data.draw(np.random.default_rng(0), 20, text_dropout=0.0, segment_share=1.0)
     assert all(s.segment == 0 and s.text_id == crop.text_ids[0] for s in specs)
@@ -150,7 +150,7 @@ def test_ego_frames_are_placed_at_their_times(data):
     n = len(record.image_times_s)
     batch = data.collate([SampleSpec(0, 0, "recon", None, True)], norm, CONFIG)
     assert batch.cond.image_visible[0, :n].all() and not batch.cond.image_visible[0, n:].any()
-    np.testing.assert_allclose(batch.cond.image_pooled[0, :n].numpy(), record.image_pooled)
+    np.testing.assert_allclose(batch.cond.image_pooled[0, :n].numpy(), record.image_tokens[:, 0])
     np.testing.assert_allclose(batch.cond.image_times_s[0, :n].numpy(), record.image_times_s)
     assert not batch.cond.text_visible[0]
 
@@ -214,7 +214,7 @@ def test_windows_that_say_left_or_right_also_come_mirrored(tmp_path, cache):
     assert plain.n_windows == 2 and data.n_windows == 3  # only the turn says a side
     assert mirrored_window(windows(walk)[0]) is None
     mirrored = next(r for r in data.records[0] if r.clip_path.endswith("(mirrored)"))
-    assert mirrored.image_pooled is None and mirrored.head_cue is None  # its frames are not mirrored: hidden
+    assert mirrored.image_tokens is None and mirrored.head_cue is None  # its frames are not mirrored: hidden
     sentences = data.texts.sentences
     assert all("right" in sentences[i] and "left" not in sentences[i] for i in mirrored.text_ids)
     yaw = {}

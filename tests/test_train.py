@@ -13,7 +13,7 @@ from engine.flow import sample_euler
 from engine.metrics import mpjpe_m
 from engine.model import ModelConfig, TripleStreamDiT
 from engine.motion import joints_from_features
-from engine.train import TrainConfig, TrainConfigError, can_init_from, train, widened_text_input
+from engine.train import TrainConfig, TrainConfigError, can_init_from, train, fitted_state
 from test_batching import T, write_dataset
 from test_model import full_conditions, inputs, randomized
 
@@ -83,7 +83,7 @@ def test_init_adds_the_word_token_features_without_changing_the_model(tmp_path, 
     assert not can_init_from(SMALL, dataclasses.replace(words, width=64))
     old = randomized(TripleStreamDiT(SMALL))
     new = TripleStreamDiT(words)
-    new.load_state_dict(widened_text_input(old.state_dict(), SMALL, words))
+    new.load_state_dict(fitted_state(old.state_dict(), SMALL, words))
     x, tau = inputs(words)
     cond = full_conditions(words, n_valid=(T, 30), n_images=24)
     with torch.no_grad():

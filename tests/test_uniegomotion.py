@@ -170,9 +170,9 @@ def test_only_windows_with_ego_frames_are_drawn(data, dataset):
     assert config(dataset).draws_ego_windows_only and not config(dataset, ego_windows_only=False).draws_ego_windows_only
     assert not TrainConfig(data=(DataSource(str(dataset)),), preset="tiny").draws_ego_windows_only
     specs = data.draw(np.random.default_rng(0), 64, ego_windows_only=True)
-    assert all(data.records[s.dataset][s.window].image_pooled is not None for s in specs)
-    assert any(r.image_pooled is None for r in data.records[0])  # the filter had something to drop
-    no_ego = TrainingData(data.sources, [[dataclasses.replace(r, image_pooled=None) for r in data.records[0]]],
+    assert all(data.records[s.dataset][s.window].image_tokens is not None for s in specs)
+    assert any(r.image_tokens is None for r in data.records[0])  # the filter had something to drop
+    no_ego = TrainingData(data.sources, [[dataclasses.replace(r, image_tokens=None) for r in data.records[0]]],
                           data.texts, T)
     with pytest.raises(DataMixtureError, match=r"trains only on windows with egocentric frames, and none of"):
         no_ego.draw(np.random.default_rng(0), 4, ego_windows_only=True)

@@ -85,6 +85,10 @@ class UniEgoMotionConfig:
         return 0  # pooled image features only (what Conditions.check and batching ask)
 
     @property
+    def image_tokens_per_frame(self) -> int:
+        return 1
+
+    @property
     def text_token_dim(self) -> int:
         return self.text_dim  # MiniLM's last layer only (the text is ignored anyway)
 

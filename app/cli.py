@@ -100,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--clips", type=int, required=True, help="number of 8 s clips")
     synth.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     synth.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    synth.add_argument("--skills", help="comma-separated skills the clips draw from (default: all); e.g. kick_ball "
+                                        "for a dataset of kicks to mix into training at a small share")
     synth.add_argument("--overwrite", action="store_true", help="replace the clips already in --out")
     imp = _add(data_sub, 
         "import", help="convert AMASS, HumanML3D or Nymeria data into clips",
@@ -324,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
         if name == "data synth":
             from app.data_commands import synth
 
-            return synth(args.out, args.clips, args.seed, args.workers, args.overwrite)
+            return synth(args.out, args.clips, args.seed, args.workers, args.overwrite, args.skills)
         if name == "data import":
             from app.data_commands import import_dataset
 

@@ -7,18 +7,20 @@ from pathlib import Path
 from engine.data.dataset import check_dataset, write_manifest
 
 
-def synth(out: Path, n_clips: int, seed: int, workers: int, overwrite: bool) -> int:
+def synth(out: Path, n_clips: int, seed: int, workers: int, overwrite: bool, skills: str | None = None) -> int:
     """Make the synthetic egocentric dataset; print the rate and where it is."""
     import time
 
-    from engine.synth.world import synthesize_dataset
+    from engine.synth.world import SynthConfig, synthesize_dataset
 
     if n_clips < 1 or workers < 1:
         print(f"egoprimo data synth: --clips and --workers must be >= 1, got {n_clips} and {workers}")
         return 1
     start = time.perf_counter()
     try:
-        manifest, errors = synthesize_dataset(out, n_clips, seed=seed, workers=workers, overwrite=overwrite)
+        config = SynthConfig(skills=None if skills is None else tuple(s.strip() for s in skills.split(",") if s.strip()))
+        manifest, errors = synthesize_dataset(out, n_clips, seed=seed, workers=workers, overwrite=overwrite,
+                                              config=config)
     except ValueError as exc:
         print(f"egoprimo data synth: {exc}")
         return 1

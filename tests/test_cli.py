@@ -149,6 +149,12 @@ def test_bench_only_names_its_sections(capsys):
     assert "--only nonsense: the sections are motion, model" in capsys.readouterr().err
 
 
+def test_data_synth_names_the_skills_it_knows(tmp_path, capsys):
+    assert main(["data", "synth", "--out", str(tmp_path / "k"), "--clips", "1", "--skills", "kick_ball,fly"]) == 1
+    assert "unknown skills ['fly']; the skills are bend_down" in capsys.readouterr().out
+    assert not (tmp_path / "k").exists()
+
+
 @pytest.mark.slow
 def test_data_synth_then_check_and_show(tmp_path, capsys):
     out = tmp_path / "synth"

@@ -145,3 +145,22 @@ def test_dataset_is_the_same_with_one_or_two_workers_and_resumes(tmp_path):
     (one / "clip_000001.npz").unlink()
     synthesize_dataset(one, 4, seed=2, workers=1, progress=False)  # resumes: makes the missing clip
     np.testing.assert_array_equal(read_clip(one / "clip_000001.npz").pose_aa, read_clip(two / "clip_000001.npz").pose_aa)
+
+
+def test_a_dataset_of_chosen_skills(tmp_path):
+    config = SynthConfig(skills=("kick_ball", "wave"))
+    for i in range(6):
+        made = synthesize_clip(5, i, config)
+        assert set(made.skills) - {"stand"} <= {"kick_ball", "wave"} and set(made.skills) - {"stand"}, made.skills
+    with pytest.raises(ValueError, match=r"unknown skills \['fly'\]; the skills are bend_down, bow"):
+        SynthConfig(skills=("kick_ball", "fly"))
+    # a dataset written before SynthConfig had `skills` resumes as one of every skill
+    import json
+
+    synthesize_dataset(tmp_path, 1, seed=2, progress=False)
+    info = json.loads((tmp_path / "synth.json").read_text())
+    del info["config"]["skills"]
+    (tmp_path / "synth.json").write_text(json.dumps(info))
+    synthesize_dataset(tmp_path, 1, seed=2, progress=False)
+    with pytest.raises(ValueError, match="another config"):
+        synthesize_dataset(tmp_path, 1, seed=2, progress=False, config=config)

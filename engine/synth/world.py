@@ -49,12 +49,19 @@ class SynthConfig:
     camera_pitch_deg: tuple[float, float] = (-45.0, 0.0)
     camera_fovy_deg: tuple[float, float] = (75.0, 100.0)
     n_distractors: tuple[int, int] = (1, 4)
+    skills: tuple[str, ...] | None = None  # the skills clips draw from (names of engine.synth.skills.SKILLS); None: all
 
     def __post_init__(self):
         if abs(sum(self.stream_mix) - 1) > 1e-6 or abs(sum(self.split_fractions) - 1) > 1e-6:
             raise ValueError(f"stream_mix and split_fractions must each sum to 1, got {self.stream_mix}, {self.split_fractions}")
         if self.max_skills < 1 or self.min_skill_s * 1 > (self.n_frames - 1) / self.fps:
             raise ValueError(f"cannot fit skills of {self.min_skill_s} s into {(self.n_frames - 1) / self.fps:.2f} s")
+        if self.skills is not None:
+            from engine.synth.skills import SKILLS
+
+            unknown = sorted(set(self.skills) - set(SKILLS))
+            if unknown or not self.skills:
+                raise ValueError(f"unknown skills {unknown or '(none given)'}; the skills are {', '.join(sorted(SKILLS))}")
 
 
 # Named colours: train/val and the held-out test split use disjoint palettes.
@@ -280,7 +287,7 @@ def _compose_plan(rng, config: SynthConfig, split: str, skills: tuple[str, ...] 
     start = BodyState.standing(position_xy=tuple(rng.uniform(-1.0, 1.0, 2)), heading_rad=float(rng.uniform(-np.pi, np.pi)))
     composer = MotionComposer(fps=config.fps, start=start)
     total_s = (config.n_frames - 1) / config.fps
-    names = sorted(SKILLS)
+    names = sorted(config.skills or SKILLS)
     targets: list[SceneObject] = []
     plan = []
     n_skills = int(rng.integers(1, config.max_skills + 1)) if skills is None else len(skills)
@@ -459,7 +466,8 @@ def synthesize_dataset(out_dir, n_clips: int, seed: int = 0, workers: int = 1, c
     info_path = out / SYNTH_INFO
     if info_path.is_file() and not overwrite:
         old = json.loads(info_path.read_text())
-        if old.get("seed") != seed or old.get("config") != json.loads(json.dumps(info["config"])):
+        defaults = json.loads(json.dumps(dataclasses.asdict(SynthConfig())))  # fields newer than the dataset
+        if old.get("seed") != seed or {**defaults, **old.get("config", {})} != json.loads(json.dumps(info["config"])):
             raise ValueError(f"{out} holds a synthetic dataset made with seed {old.get('seed')} and another config; "
                              "choose another --out, or pass --overwrite to replace it")
     info_path.write_text(json.dumps(info, indent=1))

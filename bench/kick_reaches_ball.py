@@ -58,7 +58,8 @@ def main() -> int:
             errors.append(float(np.mean([object_contact_error_m(j, toe, ball) for j in made])))
             reaches.append(float(np.mean([((j[:, toe, :2] - origin) @ forward).max() for j in made])))
         ball_ahead = float((ball[:2] - origin) @ forward)
-        rows.append(errors + reaches + [ball_ahead])
+        data_reach = float(((data_joints[:, toe, :2] - origin) @ forward).max())
+        rows.append(errors + reaches + [ball_ahead, data_reach])
         print(f"clip {i:4d} {prompt[:40]:40s} ball {ball_ahead:.2f} m ahead; toe to ball: with ego {errors[0]:.3f} m, "
               f"text only {errors[1]:.3f} m, ego only {errors[2]:.3f} m; kick reaches {reaches[0]:.2f} / "
               f"{reaches[1]:.2f} / {reaches[2]:.2f} m", flush=True)
@@ -67,8 +68,9 @@ def main() -> int:
     print(f"closest approach of the kicking toe to the ball, mean of {len(rows)} clips: with ego {mean[0]:.3f} m, "
           f"text only {mean[1]:.3f} m, ego only {mean[2]:.3f} m")
     corr = [float(np.corrcoef(rows[:, k], rows[:, 6])[0, 1]) for k in (3, 4, 5)]
+    corr_data = float(np.corrcoef(rows[:, 7], rows[:, 6])[0, 1])
     print(f"correlation of the kick's reach with the ball's distance over {len(rows)} clips: with ego {corr[0]:.2f}, "
-          f"text only {corr[1]:.2f}, ego only {corr[2]:.2f} (the data: 1.0)")
+          f"text only {corr[1]:.2f}, ego only {corr[2]:.2f} (the data's own kicks: {corr_data:.2f})")
     return 0
 
 

@@ -1,6 +1,7 @@
 """Does the kick go where the ball is? The closest approach of the kicking toe to the ball.
 
     python bench/kick_reaches_ball.py [--checkpoint C] [--clips 6] [--steps 50] [--seeds 2] [--guidance 1]
+                                      [--task gen|forecast]
 
 On kick clips of the synthetic world's held-out family (one kick_ball skill each, every
 stream), generation (task gen: the first second of ego frames and the narration) is run
@@ -8,6 +9,11 @@ with the clip's egocentric view and with text only (ego frames removed), and wit
 but no text (ego only: does the view alone say how far to reach?); for each, the closest
 approach (m) of the kicking toe (SMPL L_foot / R_foot) to the ball's centre.
 The data itself comes to 0 by construction (the contact moment is the closest approach).
+
+--task forecast instead takes clips where the wearer stands for at least the 2 s a forecast
+sees (motion, head poses and, but for "text only", ego frames) before the kick is narrated: the
+head poses then tell the camera's height and pitch, which generation (no head pose) must guess
+from the frames alone; the synthetic world draws them per clip (1.1-1.8 m, -45..0 degrees).
 
 The ball lies 0.5-0.9 m ahead (the synthetic kick's range), which only the egocentric
 view shows: the script also reports how far the generated kick reaches (the kicking
@@ -20,6 +26,8 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+
+FORECAST_PAST_S = 2.0  # what a forecast of an 8 s window is shown (engine.tasks.forecast_frames)
 
 
 def main() -> int:
@@ -36,24 +44,33 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--guidance", type=float, default=1.0, help="classifier-free guidance (default 1: none)")
+    parser.add_argument("--task", choices=("gen", "forecast"), default="gen",
+                        help="gen (default): from the narration and the first second's frames; forecast: the kick "
+                             "after 2 s of standing, seen with its head poses (see above)")
     args = parser.parse_args()
     loaded = load_checkpoint(args.checkpoint or shipped_checkpoint_dir())
     cache = FeatureCache()
     text, image = TextEncoder(cache=cache), ImageEncoder(cache=cache)
-    indices = [i for i in range(10 * args.clips + 100) if clip_split(0, i) == "test"][: args.clips]
+    skills = ("kick_ball",) if args.task == "gen" else ("stand", "kick_ball")
+    indices = (i for i in range(100 * args.clips + 100) if clip_split(0, i) == "test")
     rows = []
     for i in indices:
-        synth = synthesize_clip(0, i, skills=("kick_ball",), streams="full")
+        if len(rows) == args.clips:
+            break
+        synth = synthesize_clip(0, i, skills=skills, streams="full")
         clip, contact = synth.clip, synth.interactions[0]
         ball = np.array(clip.scene[contact.object_index].pos)
         toe = 10 if contact.joint == "left_foot" else 11
-        prompt = clip.texts[0].text
+        kick_text = next(t for t in clip.texts if t.start_s <= contact.time_s <= t.end_s)
+        if args.task == "forecast" and kick_text.start_s < FORECAST_PAST_S:
+            continue  # the kick starts inside the past the forecast is shown
+        prompt = kick_text.text
         data_joints = joints_from_pose(clip.pose_aa, clip.trans)
         origin, forward = data_joints[0, 0, :2], _forward(data_joints[0])
         errors, reaches = [], []
         for given, said in ((clip, prompt), (clip.replace(ego_frames=None, ego_times_s=None), prompt), (clip, None)):
             made = [joints_from_pose(m.pose_aa, m.trans) for m in (
-                generate_motion(loaded, said, given, task="gen", steps=args.steps, seed=seed, guidance=args.guidance,
+                generate_motion(loaded, said, given, task=args.task, steps=args.steps, seed=seed, guidance=args.guidance,
                                 text_encoder=text, image_encoder=image) for seed in range(args.seeds))]
             errors.append(float(np.mean([object_contact_error_m(j, toe, ball) for j in made])))
             reaches.append(float(np.mean([((j[:, toe, :2] - origin) @ forward).max() for j in made])))

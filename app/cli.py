@@ -102,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     synth.add_argument("--skills", help="comma-separated skills the clips draw from (default: all); e.g. kick_ball "
                                         "for a dataset of kicks to mix into training at a small share")
+    synth.add_argument("--stream-mix", metavar="FULL,TEXT,EGO", default="0.7,0.15,0.15",
+                       help="shares of clips with every stream, text only (no ego frames or head pose) and ego "
+                            "only (no narration); default 0.7,0.15,0.15")
     synth.add_argument("--overwrite", action="store_true", help="replace the clips already in --out")
     imp = _add(data_sub, 
         "import", help="convert AMASS, HumanML3D or Nymeria data into clips",
@@ -326,7 +329,7 @@ def main(argv: list[str] | None = None) -> int:
         if name == "data synth":
             from app.data_commands import synth
 
-            return synth(args.out, args.clips, args.seed, args.workers, args.overwrite, args.skills)
+            return synth(args.out, args.clips, args.seed, args.workers, args.overwrite, args.skills, args.stream_mix)
         if name == "data import":
             from app.data_commands import import_dataset
 

@@ -7,7 +7,8 @@ from pathlib import Path
 from engine.data.dataset import check_dataset, write_manifest
 
 
-def synth(out: Path, n_clips: int, seed: int, workers: int, overwrite: bool, skills: str | None = None) -> int:
+def synth(out: Path, n_clips: int, seed: int, workers: int, overwrite: bool, skills: str | None = None,
+          stream_mix: str = "0.7,0.15,0.15") -> int:
     """Make the synthetic egocentric dataset; print the rate and where it is."""
     import time
 
@@ -18,7 +19,15 @@ def synth(out: Path, n_clips: int, seed: int, workers: int, overwrite: bool, ski
         return 1
     start = time.perf_counter()
     try:
-        config = SynthConfig(skills=None if skills is None else tuple(s.strip() for s in skills.split(",") if s.strip()))
+        try:
+            shares = tuple(float(v) for v in stream_mix.split(","))
+        except ValueError:
+            shares = ()
+        if len(shares) != 3 or min(shares) < 0:
+            raise ValueError(f"--stream-mix {stream_mix!r}: give three shares >= 0 (full, text only, ego only) "
+                             f"that sum to 1, e.g. 0.7,0.15,0.15")
+        config = SynthConfig(skills=None if skills is None else tuple(s.strip() for s in skills.split(",") if s.strip()),
+                             stream_mix=shares)
         manifest, errors = synthesize_dataset(out, n_clips, seed=seed, workers=workers, overwrite=overwrite,
                                               config=config)
     except ValueError as exc:

@@ -153,6 +153,11 @@ def test_data_synth_names_the_skills_it_knows(tmp_path, capsys):
     assert main(["data", "synth", "--out", str(tmp_path / "k"), "--clips", "1", "--skills", "kick_ball,fly"]) == 1
     assert "unknown skills ['fly']; the skills are bend_down" in capsys.readouterr().out
     assert not (tmp_path / "k").exists()
+    assert main(["data", "synth", "--out", str(tmp_path / "k"), "--clips", "1", "--stream-mix", "0.5,0.5"]) == 1
+    assert "--stream-mix '0.5,0.5': give three shares >= 0 (full, text only, ego only)" in capsys.readouterr().out
+    assert main(["data", "synth", "--out", str(tmp_path / "k"), "--clips", "1", "--stream-mix", "0.5,0.6,0"]) == 1
+    assert "stream_mix and split_fractions must each sum to 1" in capsys.readouterr().out
+    assert not (tmp_path / "k").exists()
 
 
 @pytest.mark.slow

@@ -117,6 +117,8 @@ def test_streams_mix_most_full_some_text_only_some_ego_only():
     kinds = [choose_streams(clip_rng(0, i), config) for i in range(400)]
     assert 0.6 < kinds.count("full") / 400 < 0.8
     assert kinds.count("text") > 30 and kinds.count("ego") > 30
+    halves = [choose_streams(clip_rng(0, i), SynthConfig(stream_mix=(0.5, 0.0, 0.5))) for i in range(400)]
+    assert "text" not in halves and 150 < halves.count("ego") < 250
     text_only = synthesize_clip(0, 0, streams="text").clip
     assert text_only.has_text and not text_only.has_ego and not text_only.has_head
     ego_only = synthesize_clip(0, 0, streams="ego").clip

@@ -368,9 +368,10 @@ def load_eval_clips(data_dir: str | Path, split: str = "test", samples: int | No
                 from engine.encoders import ImageEncoder
 
                 image_encoder = ImageEncoder()
-            for grid in sorted({g for g in image_grids if g}):
-                cells[grid] = np.asarray(image_encoder.encode(clip.ego_frames, grid=grid).grid, np.float32)
-            pooled = image_encoder.encode(clip.ego_frames).pooled  # (N, 1280)
+            encoded = {g: image_encoder.encode(clip.ego_frames, grid=g) for g in sorted({g for g in image_grids if g})}
+            cells = {g: np.asarray(e.grid, np.float32) for g, e in encoded.items()}  # each (N, g, g, 1280)
+            # a grid pass carries the pooled features too: the frames go through the network once per grid
+            pooled = (next(iter(encoded.values())) if encoded else image_encoder.encode(clip.ego_frames)).pooled
             clip = clip.replace(ego_frames=None, ego_features=np.asarray(pooled, np.float32))
         gt = np.asarray(sk.joints_from_pose(clip.pose_aa.astype(np.float64), clip.trans.astype(np.float64)))
         interactions = _synth_interactions(manifest.root, entry.path, clip)

@@ -15,7 +15,7 @@ sees (motion, head poses and, but for "text only", ego frames) before the kick i
 head poses then tell the camera's height and pitch, which generation (no head pose) must guess
 from the frames alone; the synthetic world draws them per clip (1.1-1.8 m, -45..0 degrees).
 
-The ball lies 0.5-0.9 m ahead (the synthetic kick's range), which only the egocentric
+The ball lies 0.5-1.4 m ahead (the synthetic kick's range, KickBall.DISTANCE_M), which only the egocentric
 view shows: the script also reports how far the generated kick reaches (the kicking
 toe's largest forward distance from the first pelvis position, along the first heading)
 against how far the ball is, as a correlation over the clips, with and without the view.

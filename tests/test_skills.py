@@ -10,7 +10,7 @@ from engine.metrics import air_ratio, ground_penetration, planted_foot_displacem
 from engine.scene import seat_height_m, table_top_height_m
 from engine.synth.compose import MotionComposer
 from engine.synth.skills import SKILLS, BodyState, Skill
-from engine.synth.skills.interactions import PickBox, ReachTable
+from engine.synth.skills.interactions import KickBall, PickBox, ReachTable
 
 J = sk.JOINT_INDEX
 FPS = 30.0
@@ -128,19 +128,29 @@ def _interaction(motion, joint_suffix=""):
 
 
 def test_the_kick_meets_the_ball_where_it_lies():
+    walked_up = 0
     for seed in range(8):
         motion, targets = compose(["kick_ball"], seed)
         (_, state, params, ball), = targets
         forward = np.array([np.cos(state.heading_rad), np.sin(state.heading_rad)])
         left = np.array([-forward[1], forward[0]])
         rel = np.asarray(ball.pos[:2]) - state.position_xy
-        assert 0.5 <= rel @ forward <= 0.9 and abs(ball.pos[2] - ball.size[0] / 2) < 1e-9
+        low, high = KickBall.DISTANCE_M
+        assert low <= rel @ forward <= high and abs(ball.pos[2] - ball.size[0] / 2) < 1e-9
         assert (rel @ left > 0) == (params["side"] == "left")
         (kick,) = _interaction(motion, "_foot")
         assert kick.joint == f"{params['side']}_foot" and kick.object_index == 0
+        joints = joints_of(motion)
         frame = int(round(kick.time_s * FPS))
-        toe = joints_of(motion)[frame, J[kick.joint]]
+        toe = joints[frame, J[kick.joint]]
         assert np.linalg.norm(toe - np.asarray(ball.pos)) < 0.10
+        assert (params["prestep_s"] > 0) == (rel @ forward > KickBall.PRESTEP_BEYOND_M)
+        if params["prestep_s"] > 0:  # a far ball is walked up to: the kicking foot steps first, half way
+            ankle = joints[:, J[f"{params['side']}_ankle"], :2]
+            planted = int(round((0.15 + params["prestep_s"]) * FPS))
+            assert (ankle[planted] - ankle[0]) @ forward > 0.15
+            walked_up += 1
+    assert 0 < walked_up < 8  # the seeds see near and far balls
 
 
 def test_the_hand_touches_the_reach_point_on_the_table():

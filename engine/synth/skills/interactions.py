@@ -67,18 +67,22 @@ def _best_posture(stance: Stance, angles_rad: np.ndarray, drops_m: np.ndarray, b
 
 class KickBall(Skill):
     """Step beside the ball with the support foot, swing the kicking leg back and strike
-    the ball with the toes, follow through and put the foot down beside the other."""
+    the ball with the toes, follow through and put the foot down beside the other. A ball
+    farther than PRESTEP_BEYOND_M is walked up to: the kicking foot first steps half way."""
 
     name, needs, loops = "kick_ball", "ball", False
     max_s = 4.5
+    DISTANCE_M = (0.5, 1.4)  # ball centre ahead of the pelvis: only the egocentric view tells where
+    PRESTEP_BEYOND_M = 0.95
 
     def sample_params(self, rng, duration_s):
         params = {"duration_s": float(min(duration_s, self.max_s)), "side": pick_side(rng),
-                  "distance_m": float(rng.uniform(0.5, 0.9)), "lateral_m": float(rng.uniform(0.05, 0.15)),
+                  "distance_m": float(rng.uniform(*self.DISTANCE_M)), "lateral_m": float(rng.uniform(0.05, 0.15)),
                   "diameter_m": float(rng.uniform(0.18, 0.26)), "approach_s": float(rng.uniform(0.5, 0.65)),
                   "windup_s": float(rng.uniform(0.3, 0.45)), "strike_s": float(rng.uniform(0.15, 0.22)),
                   "recover_s": float(rng.uniform(0.7, 0.9)), "toe_pitch_deg": float(rng.uniform(15.0, 35.0))}
-        phases = ("approach_s", "windup_s", "strike_s", "recover_s")
+        params["prestep_s"] = float(rng.uniform(0.4, 0.5)) if params["distance_m"] > self.PRESTEP_BEYOND_M else 0.0
+        phases = ("prestep_s", "approach_s", "windup_s", "strike_s", "recover_s")
         scale = min(1.0, (params["duration_s"] - 0.3) / sum(params[p] for p in phases))
         for p in phases:  # a short budget: the same kick, quicker
             params[p] *= scale
@@ -99,16 +103,28 @@ class KickBall(Skill):
         ball = np.asarray(target.pos, np.float64)
         fwd, left = stance.forward, stance.left
         yaw = stance.yaw
-        # 1. the support foot steps beside and a little behind the ball
+        # 0. a far ball: the kicking foot steps half way to where the support foot will go
         support_xy = ball[:2] - 0.2 * fwd - SIDE_SIGN[SIDES[kick]] * 0.2 * left
-        t0, t1 = 0.15, 0.15 + params["approach_s"]
+        t_move = 0.15  # the body starts moving
+        start = stance.foot_poses()[kick]
+        steps = []
+        prestep_s = params.get("prestep_s", 0.0)  # absent in params drawn before it existed
+        if prestep_s > 0:
+            ahead_m = float((support_xy - stance.foot_poses()[support][:2]) @ fwd)
+            start = np.array([*(start[:2] + 0.5 * ahead_m * fwd), yaw])
+            steps.append(Step(kick, t_move, t_move + prestep_s, tuple(start), 0.07))
+        # 1. the support foot steps beside and a little behind the ball
+        t_pre = t_move + prestep_s  # the kicking foot is planted (again) from here
+        t0 = t_pre + (0.02 if prestep_s > 0 else 0.0)
+        t1 = t0 + params["approach_s"]
         end = Stance(_pelvis_for_ankle(support_xy, yaw, support), yaw)
-        feet = foot_track(n, fps, stance.foot_poses(), [Step(support, t0, t1, (*support_xy, yaw), 0.06)])
+        steps.append(Step(support, t0, t1, (*support_xy, yaw), 0.06))
+        feet = foot_track(n, fps, stance.foot_poses(), steps)
         plan.set_feet(feet)
+        walked_contacts = plan.contacts.copy()
         # 2. the kicking foot: lift, wind up, strike (toe on the ball centre), follow through, land
         R_contact = ik.foot_rotation(yaw, np.deg2rad(params["toe_pitch_deg"]))
         contact = ball - R_contact @ TOE_OFFSET_M[SIDES[kick]]
-        start = stance.foot_poses()[kick]
         land = end.foot_poses()[kick]
         t_lift = t1 + 0.03
         t_wind = t1 + params["windup_s"]
@@ -143,20 +159,20 @@ class KickBall(Skill):
         plan.foot_pitch[during, kick] = pitch(t[during])
         plan.ankle[t >= t_land, kick] = [*land[:2], z0]
         plan.ankle[during, kick, 2] = np.maximum(plan.ankle[during, kick, 2], z0 + 0.01)
-        plan.ankle[t <= t_heel, kick] = [*start[:2], z0]
+        plan.ankle[(t >= t_pre) & (t <= t_heel), kick] = [*start[:2], z0]
         plan.ankle_pitch[:, kick] = np.deg2rad(10.0)
         plan.ankle_pitch_w[:, kick] = (envelope(t, t_lift + 0.05, t_hit - 0.03, 0.12)
                                        + envelope(t, t_hit + 0.06, t_above, 0.15))
-        plan.contacts[:, kick] = (t <= t_heel) | (t >= t_land)
-        plan.contacts[:, kick + 2] = (t <= t_lift) | (t >= t_land)
+        plan.contacts[:, kick] = np.where(t < t_pre, walked_contacts[:, kick], (t <= t_heel) | (t >= t_land))
+        plan.contacts[:, kick + 2] = np.where(t < t_pre, walked_contacts[:, kick + 2], (t <= t_lift) | (t >= t_land))
         # the pelvis moves over the support foot, then settles in the end stance
-        shift = smoothstep(np.clip((t - t0) / (t_hit - t0), 0, 1) ** 1.3)  # lags, so the rear hip stays in range
+        shift = smoothstep(np.clip((t - t_move) / (t_hit - t_move), 0, 1) ** 1.3)  # lags: the rear hip stays in range
         over_support = end.xy + 0.04 * SIDE_SIGN[SIDES[support]] * left
         settle = smoothstep((t - t_land) / 0.4)
         target_xy = (1 - settle)[:, None] * over_support + settle[:, None] * end.xy
         plan.pelvis_xy = (1 - shift)[:, None] * stance.xy + shift[:, None] * target_xy
-        plan.pelvis_z = plan.pelvis_z - 0.04 * envelope(t, t0, t_land + 0.3, 0.3)
-        plan.tilt[:, 0] = np.deg2rad(14.0) * envelope(t, t0, t_land + 0.3, 0.4)
+        plan.pelvis_z = plan.pelvis_z - 0.04 * envelope(t, t_move, t_land + 0.3, 0.3)
+        plan.tilt[:, 0] = np.deg2rad(14.0) * envelope(t, t_move, t_land + 0.3, 0.4)
         for side in SIDES:  # the arms counter the leg
             sign = 1.0 if side == SIDES[kick] else -1.0
             swing = sign * np.deg2rad(25.0) * np.sin(np.pi * np.clip((t - t_lift) / (t_land - t_lift), 0, 1))

@@ -63,6 +63,9 @@ from engine.tasks import task_masks, sample_task
 
 
 SEGMENT_SHARE = 0.5  # share of samples cropped to one narrated moment of their window
+# an image channel's std counts as at least this share of the median channel's, so a channel
+# that hardly varied in training is not magnified into a huge input by a new scene (see image_stats)
+IMAGE_STD_FLOOR_SHARE = 0.1
 
 
 class DataMixtureError(EgoPriMoError, ValueError):
@@ -313,6 +316,28 @@ class TrainingData:
         or of those with ego frames only."""
         return Normalizer.from_features(r.features for recs in self.records for r in recs
                                         if not ego_windows_only or r.image_tokens is not None)
+
+    def image_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-channel mean and std (1280,) of every image token of the mixture's windows
+        (frame tokens and grid cells alike; overlapping windows count a frame once each); std is at
+        least IMAGE_STD_FLOOR_SHARE of the median channel's. Without any ego frames: zeros and ones (no change)."""
+        total = np.zeros(IMAGE_DIM, np.float64)
+        total_sq = np.zeros(IMAGE_DIM, np.float64)
+        count = 0
+        for recs in self.records:
+            for r in recs:
+                if r.image_tokens is None:
+                    continue
+                tokens = r.image_tokens.reshape(-1, IMAGE_DIM).astype(np.float64)  # (N * (1 + g*g), 1280)
+                total += tokens.sum(axis=0)
+                total_sq += (tokens**2).sum(axis=0)
+                count += len(tokens)
+        if count == 0:
+            return np.zeros(IMAGE_DIM, np.float32), np.ones(IMAGE_DIM, np.float32)
+        mean = total / count
+        std = np.sqrt(np.maximum(total_sq / count - mean**2, 0.0))
+        floor = IMAGE_STD_FLOOR_SHARE * float(np.median(std))
+        return mean.astype(np.float32), np.maximum(std, max(floor, 1e-6)).astype(np.float32)
 
     def ego_windows(self) -> list[np.ndarray]:
         """Per dataset, the indices (int64) of its windows with ego frames."""

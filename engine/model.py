@@ -87,6 +87,9 @@ class ModelConfig:
     text_word_tokens: bool = False
     image_dim: int = IMAGE_DIM
     image_grid: int = 0  # g: each image frame adds g*g grid tokens to its pooled token; 0 = pooled only
+    # image features are standardised per channel (buffers embed.image_mean / image_std, the
+    # training data's statistics, set by engine.train) before the image projection
+    image_standardize: bool = False
     t_max: int = 240  # motion frames per window (8 s at 30 fps)
     max_image_frames: int = 80  # ego frames per window (8 s at 10 fps)
     rope_theta: float = 10_000.0
@@ -157,11 +160,13 @@ class ModelConfig:
 
 
 PRESETS: dict[str, ModelConfig] = {
-    "tiny": ModelConfig(width=32, heads=2, n_triple_blocks=1, n_single_blocks=1, text_word_tokens=True),  # tests
+    "tiny": ModelConfig(width=32, heads=2, n_triple_blocks=1, n_single_blocks=1, text_word_tokens=True,
+                        image_standardize=True),  # tests
     # the CPU default; wider than the 205 motion features, so the output layer can span them all
-    "small": ModelConfig(width=256, heads=8, n_triple_blocks=2, n_single_blocks=2, text_word_tokens=True),
+    "small": ModelConfig(width=256, heads=8, n_triple_blocks=2, n_single_blocks=2, text_word_tokens=True,
+                         image_standardize=True),
     "paper": ModelConfig(width=1024, heads=16, n_triple_blocks=16, n_single_blocks=16,  # sec. 4.1
-                         text_word_tokens=True),
+                         text_word_tokens=True, image_standardize=True),
 }
 
 
@@ -517,6 +522,9 @@ class ConditionEmbedder(nn.Module):
         self.head_mask_token = nn.Parameter(torch.zeros(D))
         # image stream: one projection for pooled and grid tokens, a learned slot embedding tells them apart
         self.image_in = nn.Linear(config.image_dim, D)
+        if config.image_standardize:  # EfficientNet's pooled features: half their energy is a per-channel offset
+            self.register_buffer("image_mean", torch.zeros(config.image_dim))
+            self.register_buffer("image_std", torch.ones(config.image_dim))
         self.image_slot_embed = nn.Parameter(torch.zeros(config.image_tokens_per_frame, D))
         self.image_mask_token = nn.Parameter(torch.zeros(D))
         # text stream
@@ -552,6 +560,8 @@ class ConditionEmbedder(nn.Module):
         if cfg.image_grid:
             grid = cond.image_grid.flatten(2, 3)  # b n g h c -> b n (g h) c
             image_feats = torch.cat((image_feats, grid), dim=2)  # (B, N, 1 + g*g, 1280)
+        if cfg.image_standardize:
+            image_feats = (image_feats - self.image_mean) / self.image_std
         image_vis = cond.image_visible.bool()[:, :, None, None]  # (B, N, 1, 1)
         image = torch.where(image_vis, self.image_in(torch.where(image_vis, image_feats, 0.0)) + self.image_slot_embed,
                             self.image_mask_token)  # (B, N, 1 + g*g, D)

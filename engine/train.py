@@ -272,20 +272,32 @@ def can_init_from(source: ModelConfig, target: ModelConfig) -> bool:
         return False
     if not isinstance(source, ModelConfig):  # other model classes have neither
         return source == target
-    widened = dataclasses.replace(source, text_word_tokens=target.text_word_tokens, image_grid=target.image_grid)
+    widened = dataclasses.replace(source, text_word_tokens=target.text_word_tokens, image_grid=target.image_grid,
+                                  image_standardize=target.image_standardize)
     return widened == target and source.text_word_tokens <= target.text_word_tokens and (
-        source.image_grid in (0, target.image_grid))
+        source.image_grid in (0, target.image_grid)) and source.image_standardize <= target.image_standardize
 
 
-def fitted_state(state: dict, source: ModelConfig, target: ModelConfig) -> dict:
+def fitted_state(state: dict, source: ModelConfig, target: ModelConfig,
+                 image_stats: tuple[np.ndarray, np.ndarray] | None = None) -> dict:
     """A state dict of `source` fitted to `target` (see can_init_from). The text input
     projection gains zero columns for the embedding-layer features, so the fine-tune starts
     from the source model's reading of the text; new grid cells start with the frame
     token's slot embedding (they go through the same image projection), as if each cell
-    were the frame seen again, and learn their own."""
+    were the frame seen again, and learn their own. A source that read raw image features
+    gets image_stats (mean, std) as its standardisation, folded into the image projection
+    (W' = W diag(std), b' = b + W mean), so it computes exactly what it did."""
     if not isinstance(source, ModelConfig):
         return state
     state = dict(state)
+    if target.image_standardize and not source.image_standardize:
+        if image_stats is None:
+            raise TrainConfigError("fitting a model to image standardisation needs the data's image statistics")
+        mean, std = (torch.as_tensor(a, dtype=torch.float32) for a in image_stats)  # (1280,) each
+        weight, bias = state["embed.image_in.weight"].float(), state["embed.image_in.bias"].float()  # (D, 1280), (D,)
+        state["embed.image_in.weight"] = weight * std
+        state["embed.image_in.bias"] = bias + weight @ mean
+        state["embed.image_mean"], state["embed.image_std"] = mean, std
     if source.text_token_dim != target.text_token_dim:
         weight = state["embed.text_in.weight"]  # (D, 384)
         state["embed.text_in.weight"] = torch.cat(
@@ -331,7 +343,6 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
             raise CheckpointError(Path(init) / CONFIG_NAME, "model_config",
                                   f"--init has a {type(loaded.model).__name__} {loaded.model_config}, not the "
                                   f"--preset {config.preset} {config.model_class}; pass the checkpoint's preset")
-        model.load_state_dict(fitted_state(loaded.model.state_dict(), loaded.model_config, model_config))
         normalizer = loaded.normalizer  # fine-tuning keeps the statistics the weights were trained with
     if data is None:
         from engine.encoders import FeatureCache
@@ -339,6 +350,13 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
         data = TrainingData.load(config.data, t_max=model_config.t_max, progress=progress and dist_info.is_main,
                                  cache=FeatureCache(config.cache_dir), mirror=config.mirror_left_right,
                                  image_grid=model_config.image_grid)
+    standardize_images = getattr(model_config, "image_standardize", False)
+    image_stats = data.image_stats() if standardize_images else None
+    if init is not None:
+        model.load_state_dict(fitted_state(loaded.model.state_dict(), loaded.model_config, model_config, image_stats))
+    elif standardize_images and not resume:
+        model.embed.image_mean.copy_(torch.from_numpy(image_stats[0]))
+        model.embed.image_std.copy_(torch.from_numpy(image_stats[1]))
     model.to(device)
     ema = copy.deepcopy(model).requires_grad_(False).eval()
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)

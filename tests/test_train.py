@@ -98,6 +98,60 @@ def test_init_adds_the_word_token_features_without_changing_the_model(tmp_path, 
               data=data)
 
 
+def test_training_standardizes_image_features_by_its_datas_statistics(tmp_path, dataset, data):
+    """A model with image_standardize holds the training data's per-channel image mean and
+    std, divides by them before its image projection, and keeps them through save and load."""
+    mean, std = data.image_stats()  # (1280,) each
+    tokens = np.concatenate([r.image_tokens.reshape(-1, 1280) for recs in data.records for r in recs
+                             if r.image_tokens is not None])
+    np.testing.assert_allclose(mean, tokens.mean(axis=0), rtol=1e-4, atol=1e-6)
+    raw_std = tokens.std(axis=0)
+    floor = 0.1 * np.median(raw_std)  # channels that hardly varied are not magnified beyond 10 / median std
+    np.testing.assert_allclose(std, np.maximum(raw_std, floor), rtol=1e-3, atol=1e-6)
+    assert 0 < (raw_std < floor).sum() < 1280 and std.min() == pytest.approx(floor, rel=1e-3)
+    standard = dataclasses.replace(SMALL, image_standardize=True)
+    result = train(config(dataset, model=standard, steps=1), tmp_path / "std", progress=False, data=data)
+    embed = load_checkpoint(result.checkpoint).model.embed
+    np.testing.assert_array_equal(embed.image_mean.numpy(), mean)
+    np.testing.assert_array_equal(embed.image_std.numpy(), std)
+    # the projection reads (x - mean) / std: a frame at the data's mean reads as zeros
+    x, tau = inputs(standard)
+    cond = full_conditions(standard, n_valid=(T, 30), n_images=24)
+    at_mean = cond.replace(image_pooled=torch.from_numpy(mean).expand_as(cond.image_pooled).clone())
+    with torch.no_grad():
+        tokens_at_mean = embed(x, tau, at_mean).image
+    zero_read = embed.image_in.bias + embed.image_slot_embed[0]  # (D,)
+    visible = at_mean.image_visible[:, :, None].expand(-1, -1, zero_read.shape[0])
+    assert torch.allclose(tokens_at_mean[visible], zero_read.expand_as(tokens_at_mean)[visible], atol=1e-5)
+
+
+def test_init_adds_image_standardization_without_changing_the_model(tmp_path, dataset, data):
+    """A checkpoint that read raw image features starts a standardising one whose projection
+    has the statistics folded in, so its outputs are the old model's; it never goes back."""
+    standard = dataclasses.replace(SMALL, image_standardize=True)
+    assert can_init_from(SMALL, standard) and not can_init_from(standard, SMALL)
+    rng = np.random.default_rng(0)
+    stats = (rng.normal(0.2, 0.1, 1280).astype(np.float32), rng.uniform(0.05, 2.0, 1280).astype(np.float32))
+    old = randomized(TripleStreamDiT(SMALL))
+    new = TripleStreamDiT(standard)
+    new.load_state_dict(fitted_state(old.state_dict(), SMALL, standard, stats))
+    assert torch.equal(new.embed.image_std, torch.from_numpy(stats[1]))
+    x, tau = inputs(standard)
+    cond = full_conditions(standard, n_valid=(T, 30), n_images=24)
+    with torch.no_grad():
+        torch.testing.assert_close(new(x, tau, cond), old(x, tau, cond), rtol=1e-4, atol=1e-5)
+    with pytest.raises(TrainConfigError, match="needs the data's image statistics"):
+        fitted_state(old.state_dict(), SMALL, standard)
+    base = train(config(dataset), tmp_path / "base", progress=False, data=data)
+    tuned = train(config(dataset, model=standard, steps=1), tmp_path / "tuned", init=base.checkpoint,
+                  progress=False, data=data)
+    embed = load_checkpoint(tuned.checkpoint).model.embed
+    np.testing.assert_array_equal(embed.image_mean.numpy(), data.image_stats()[0])
+    with pytest.raises(CheckpointError, match="--init has a TripleStreamDiT"):
+        train(config(dataset, model=SMALL, steps=1), tmp_path / "back", init=tuned.checkpoint, progress=False,
+              data=data)
+
+
 def test_errors_say_what_to_do(tmp_path, dataset):
     with pytest.raises(CheckpointError, match=r"field '<folder>': no checkpoint to resume in this run folder"):
         train(config(dataset), tmp_path / "empty", resume=True, progress=False)

@@ -83,6 +83,8 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=Path("/tmp/synth_kickwide300"), help="a kick dataset")
     parser.add_argument("--init", help="checkpoint to fine-tune (default: the shipped one)")
     args = parser.parse_args()
+    if not (args.data / "manifest.json").is_file():
+        parser.error(f"--data {args.data}: no manifest.json; make the kicks first (see above)")
     names = make_subset(args.data)
     if args.action == "eval":
         evaluate(args.path, names)

@@ -1,7 +1,9 @@
 """Model checkpoints: one folder per checkpoint.
 
     model.safetensors     the weights to generate with (the EMA weights when written by
-                          the trainer); float32, or float16 for shipping
+                          the trainer); float32, or float16 for shipping; with
+                          image_standardize, the image features' per-channel mean and
+                          std are among them (embed.image_mean, embed.image_std)
     config.json           format "egoprimo-checkpoint-v1", the model class, its
                           config (the class's `config_class`: ModelConfig for the
                           DiTs, UniEgoMotionConfig for the baseline), the training

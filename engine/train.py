@@ -350,11 +350,13 @@ def train(config: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = F
         data = TrainingData.load(config.data, t_max=model_config.t_max, progress=progress and dist_info.is_main,
                                  cache=FeatureCache(config.cache_dir), mirror=config.mirror_left_right,
                                  image_grid=model_config.image_grid)
-    standardize_images = getattr(model_config, "image_standardize", False)
-    image_stats = data.image_stats() if standardize_images else None
+    # the data's image statistics, where the model does not bring its own (a resume or a standardising --init does)
+    needs_image_stats = getattr(model_config, "image_standardize", False) and not resume and (
+        init is None or not loaded.model_config.image_standardize)
+    image_stats = data.image_stats() if needs_image_stats else None
     if init is not None:
         model.load_state_dict(fitted_state(loaded.model.state_dict(), loaded.model_config, model_config, image_stats))
-    elif standardize_images and not resume:
+    elif needs_image_stats:
         model.embed.image_mean.copy_(torch.from_numpy(image_stats[0]))
         model.embed.image_std.copy_(torch.from_numpy(image_stats[1]))
     model.to(device)

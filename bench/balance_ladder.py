@@ -1,7 +1,9 @@
 """Balance ladder of the whole-body QP controller (robot/control.py) on the simulated G1:
 stand, 20 N pushes at the pelvis (front, side), the largest push survived in each
 direction (20..100 N), a squat, upper-body motions retargeted from synthetic clips
-(wave, raise both hands, clap, punch, squat, bend down) with the feet planted, and
+(wave, raise both hands, clap, punch, squat, bend down) with the feet planted, a
+left-foot kick in single support (robot.stepping.kick_swing_path: the ladder's 25 cm ahead
+and 12 cm high, and a gentler 20 cm / 10 cm, each a 2 s swing), and
 locomotion by stepping: walk 2 m forward then turn 90 degrees, and synthetic walks,
 turns and side steps retargeted (footsteps, path error, end error).
 
@@ -24,6 +26,7 @@ import numpy as np
 from robot.control import ControllerConfig, WholeBodyController, stand_motion, track, trunk_tilt_deg, walk_motion
 from robot.robot_csv import RobotMotion
 from robot.sim import SimulatedG1
+from robot.stepping import SwingPlan, kick_swing_path, run_swing
 
 CLIP_MOTIONS = ("wave", "raise_both_hands", "clap", "punch", "squat", "bend_down")
 LOCOMOTION_MOTIONS = ("walk_forward", "walk_backward", "turn_left", "turn_right", "side_step")
@@ -59,6 +62,23 @@ def largest_push_n(sim: SimulatedG1, ctrl: WholeBodyController, axis: int) -> fl
             break
         best = float(force)
     return best
+
+
+KICKS = ((0.25, 0.12), (0.20, 0.10))  # (ahead, high) m of the left foot's kick, each a KICK_SWING_S swing
+KICK_SWING_S = 2.0
+
+
+def kick_row(sim: SimulatedG1, ctrl: WholeBodyController, forward_m: float, height_m: float) -> dict:
+    """Stand, shift onto the right foot, kick with the left (a SwingPlan), land, shift back."""
+    sim.reset()
+    ctrl.reset(sim.observe())
+    left, right = (ctrl.robot.get_T_world_frame(f) for f in ("left_foot", "right_foot"))
+    plan = SwingPlan("left", right, left, kick_swing_path(right, left, KICK_SWING_S, forward_m, height_m), 30.0)
+    t0_s, wall0 = sim.time_s, time.perf_counter()
+    result = run_swing(sim, ctrl, plan)
+    return {"falls": result.falls, "kick reach (cm)": 100 * result.reach_m, "kick height (cm)": 100 * result.highest_m,
+            "foot slip (cm)": 100 * result.stance_slip_m, "stance turn (deg)": result.stance_turn_deg,
+            "QP failures": result.qp_failures, "real-time factor": (sim.time_s - t0_s) / (time.perf_counter() - wall0)}
 
 
 def squat_motion(sim: SimulatedG1, depth_m: float = 0.15, down_s: float = 2.0, hold_s: float = 1.0) -> RobotMotion:
@@ -124,6 +144,10 @@ def main() -> int:
         retarget_s = time.perf_counter() - start
         add(f"{skill} (retargeted)", track(sim, motion, ctrl), **{"retarget (s)": retarget_s})
 
+    for forward_m, height_m in KICKS:
+        rows.append({"scenario": f"left-foot kick {100 * forward_m:g} cm ahead, {100 * height_m:g} cm high, "
+                                 f"{KICK_SWING_S:g} s (single support)", **kick_row(sim, ctrl, forward_m, height_m)})
+        print(f"done: kick {forward_m} m", flush=True)
     add("walk 2 m forward, turn 90 deg (stepping)", track(sim, walk_motion(sim, 2.0, 90.0), ctrl))
     for skill in args.locomotion:
         start = time.perf_counter()

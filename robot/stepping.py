@@ -418,6 +418,68 @@ class SwingPlan:
                            dcm_gain_1_s=SWING_DCM_GAIN_1_S)
 
 
+def kick_swing_path(T_stand: np.ndarray, T_swing: np.ndarray, swing_s: float = 2.0, forward_m: float = 0.25,
+                    height_m: float = 0.12, back_m: float = 0.10, fps: float = 30.0) -> np.ndarray:
+    """(n, 4, 4) a designed kick of the swinging sole, in the standing sole's frame, for a
+    SwingPlan (the balance ladder's single-support kick): from where it stands it rises
+    (height_m at mid-swing, a half sine), draws back_m behind its start over the first 30 %,
+    strikes forward_m ahead of it by 55 % and comes back to land where it started, over
+    swing_s at fps frames per second."""
+    rel = np.linalg.inv(flatten_sole(T_stand)) @ flatten_sole(T_swing)
+    n = max(2, int(round(swing_s * fps)) + 1)
+    u = np.linspace(0.0, 1.0, n)
+    x = np.interp(u, (0.0, 0.3, 0.55, 1.0), (0.0, -back_m, forward_m, 0.0))
+    path = np.repeat(rel[None], n, axis=0)
+    path[:, 0, 3] += x
+    path[:, 2, 3] = height_m * np.sin(np.pi * u)
+    return path
+
+
+@dataclass(frozen=True)
+class SwingResult:
+    """What `run_swing` measured: falls (0 or 1: the run stops at a fall), the swinging
+    sole's highest point and its farthest reach ahead of where it started (m), the
+    standing sole's largest slide on the floor (m) and turn (deg), the standing hip's
+    largest yaw (rad), the solver's failures, the feet in contact at the end."""
+
+    falls: int
+    highest_m: float
+    reach_m: float
+    stance_slip_m: float
+    stance_turn_deg: float
+    stance_hip_yaw_rad: float
+    qp_failures: int
+    pd_fallbacks: int
+    contacts_at_end: tuple[bool, bool]
+
+
+def run_swing(sim, controller, plan: SwingPlan, settle_s: float = 0.5) -> SwingResult:
+    """Carry out one SwingPlan in the simulator from the robot's current state (the
+    controller reset on it), holding the stand pose in the posture task, for its
+    duration plus settle_s; stops at a fall."""
+    i = plan.i
+    frames = (SOLE_FRAMES[i], SOLE_FRAMES[1 - i])
+    hip_yaw = controller.robot.get_joint_offset(f"{SIDES[1 - i]}_hip_yaw_joint")
+    T_swing0, T_stand0 = (flatten_sole(controller.robot.get_T_world_frame(f)) for f in frames)
+    forward = T_stand0[:3, 0]
+    failures0, fallbacks0 = controller.stats.qp_failures, controller.stats.pd_fallbacks
+    highest = reach = slip = turn = yaw = 0.0
+    t0 = sim.time_s
+    while sim.time_s - t0 < plan.duration_s + settle_s and controller.fall is None:
+        controller.set_reference(controller.stand_joint_pos_rad, steps=plan.targets(sim.time_s - t0))
+        sim.act(controller.step(sim.observe()))
+        sim.step(controller.config.physics_steps_per_tick)
+        T_swing, T_stand = (controller.robot.get_T_world_frame(f) for f in frames)
+        highest = max(highest, float(T_swing[2, 3]))
+        reach = max(reach, float((T_swing[:3, 3] - T_swing0[:3, 3]) @ forward))
+        slip = max(slip, float(np.linalg.norm((T_stand[:3, 3] - T_stand0[:3, 3])[:2])))
+        turn = max(turn, abs(math.degrees(_wrap(yaw_of(T_stand[:3, :3]) - yaw_of(T_stand0[:3, :3])))))
+        yaw = max(yaw, abs(float(controller.robot.state.q[hip_yaw])))
+    return SwingResult(int(controller.fall is not None), highest, reach, slip, turn, yaw,
+                       controller.stats.qp_failures - failures0, controller.stats.pd_fallbacks - fallbacks0,
+                       tuple(bool(c) for c in sim.observe().foot_contact))
+
+
 def _smoothstep(x: float) -> float:
     x = min(max(x, 0.0), 1.0)
     return x * x * (3 - 2 * x)

@@ -10,7 +10,7 @@ from robot.control import ControlReferenceError, StepTargets, WholeBodyControlle
 from robot.retarget import yaw_of
 from robot.sim import SimulatedG1
 from robot.stepping import (StepConfig, StepSequence, Swing, SwingPlan, WalkPlanError, flatten_sole, free_swings,
-                            plan_walk, side_by_side, waypoints_from_soles)
+                            kick_swing_path, plan_walk, run_swing, side_by_side, waypoints_from_soles)
 
 
 def sole(x, y, yaw_deg=0.0):
@@ -139,27 +139,41 @@ def test_free_swings_are_the_high_single_support_swings():
     assert StepSequence(lifted, contacts, 30.0, StepConfig(free_swings=True)).swings == [Swing("left", 3, 7)]
 
 
-@pytest.mark.slow
-def test_a_slow_free_swing_lifts_a_foot_20_cm_in_single_support():
+def _standing_robot():
     sim = SimulatedG1(realtime=False)
     ctrl = WholeBodyController()
     sim.reset()
     ctrl.reset(sim.observe())
-    feet = [ctrl.robot.get_T_world_frame(f) for f in ("left_foot", "right_foot")]
+    left, right = (ctrl.robot.get_T_world_frame(f) for f in ("left_foot", "right_foot"))
+    return sim, ctrl, left, right
+
+
+@pytest.mark.slow
+def test_a_slow_free_swing_lifts_a_foot_20_cm_in_single_support():
+    sim, ctrl, left, right = _standing_robot()
     n = 61  # 2 s at 30 fps
     path = []
     for k in range(n):
-        T = np.linalg.inv(flatten_sole(feet[1])) @ flatten_sole(feet[0])
+        T = np.linalg.inv(flatten_sole(right)) @ flatten_sole(left)
         T[2, 3] = 0.2 * math.sin(math.pi * k / (n - 1))
         path.append(T)
-    plan = SwingPlan("left", feet[1], feet[0], np.array(path), 30.0)
-    highest, t0 = 0.0, sim.time_s
-    while sim.time_s - t0 < plan.duration_s + 0.5:
-        ctrl.set_reference(ctrl.stand_joint_pos_rad, steps=plan.targets(sim.time_s - t0))
-        sim.act(ctrl.step(sim.observe()))
-        sim.step(ctrl.config.physics_steps_per_tick)
-        highest = max(highest, float(ctrl.robot.get_T_world_frame("left_foot")[2, 3]))
-        assert ctrl.fall is None
-    state = sim.observe()
-    assert highest > 0.18 and state.foot_contact == (True, True)
-    assert ctrl.stats.pd_fallbacks == 0
+    result = run_swing(sim, ctrl, SwingPlan("left", right, left, np.array(path), 30.0))
+    assert result.falls == 0 and result.highest_m > 0.18 and result.contacts_at_end == (True, True)
+    assert result.pd_fallbacks == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("forward_m,height_m", [
+    (0.20, 0.10),
+    pytest.param(0.25, 0.12, marks=pytest.mark.xfail(
+        strict=True, reason="issue 7: a kick 25 cm ahead, 12 cm high falls after it lands (the standing foot turns "
+                            "and rolls); strict, so it shows when the controller starts holding it")),
+])
+def test_a_left_foot_kick_in_single_support(forward_m, height_m):
+    """The balance ladder's kicks (bench/balance_ladder.py): a 2 s swing of the left foot, on the right alone."""
+    sim, ctrl, left, right = _standing_robot()
+    plan = SwingPlan("left", right, left, kick_swing_path(right, left, 2.0, forward_m, height_m), 30.0)
+    result = run_swing(sim, ctrl, plan)
+    assert result.reach_m > forward_m - 0.02 and result.highest_m > height_m - 0.02  # the kick was carried out
+    assert result.falls == 0 and result.contacts_at_end == (True, True) and result.pd_fallbacks == 0
+    assert result.stance_slip_m < 0.02 and result.stance_turn_deg < 5.0

@@ -2,8 +2,8 @@
 stand, 20 N pushes at the pelvis (front, side), the largest push survived in each
 direction (20..100 N), a squat, upper-body motions retargeted from synthetic clips
 (wave, raise both hands, clap, punch, squat, bend down) with the feet planted, a
-left-foot kick in single support (robot.stepping.kick_swing_path: the ladder's 25 cm ahead
-and 12 cm high, and a gentler 20 cm / 10 cm, each a 2 s swing), and
+left-foot kick in single support (robot.stepping.kick_swing_path: 25 cm ahead and 12 cm
+high in a 1 s swing, 30 cm / 10 cm in 1.2 s, and the first again over 2 s), and
 locomotion by stepping: walk 2 m forward then turn 90 degrees, and synthetic walks,
 turns and side steps retargeted (footsteps, path error, end error).
 
@@ -64,16 +64,15 @@ def largest_push_n(sim: SimulatedG1, ctrl: WholeBodyController, axis: int) -> fl
     return best
 
 
-KICKS = ((0.25, 0.12), (0.20, 0.10))  # (ahead, high) m of the left foot's kick, each a KICK_SWING_S swing
-KICK_SWING_S = 2.0
+KICKS = ((0.25, 0.12, 1.0), (0.30, 0.10, 1.2), (0.25, 0.12, 2.0))  # (ahead m, high m, swing s) of the left foot
 
 
-def kick_row(sim: SimulatedG1, ctrl: WholeBodyController, forward_m: float, height_m: float) -> dict:
+def kick_row(sim: SimulatedG1, ctrl: WholeBodyController, forward_m: float, height_m: float, swing_s: float) -> dict:
     """Stand, shift onto the right foot, kick with the left (a SwingPlan), land, shift back."""
     sim.reset()
     ctrl.reset(sim.observe())
     left, right = (ctrl.robot.get_T_world_frame(f) for f in ("left_foot", "right_foot"))
-    plan = SwingPlan("left", right, left, kick_swing_path(right, left, KICK_SWING_S, forward_m, height_m), 30.0)
+    plan = SwingPlan("left", right, left, kick_swing_path(right, left, swing_s, forward_m, height_m), 30.0)
     t0_s, wall0 = sim.time_s, time.perf_counter()
     result = run_swing(sim, ctrl, plan)
     return {"falls": result.falls, "kick reach (cm)": 100 * result.reach_m, "kick height (cm)": 100 * result.highest_m,
@@ -144,9 +143,9 @@ def main() -> int:
         retarget_s = time.perf_counter() - start
         add(f"{skill} (retargeted)", track(sim, motion, ctrl), **{"retarget (s)": retarget_s})
 
-    for forward_m, height_m in KICKS:
+    for forward_m, height_m, swing_s in KICKS:
         rows.append({"scenario": f"left-foot kick {100 * forward_m:g} cm ahead, {100 * height_m:g} cm high, "
-                                 f"{KICK_SWING_S:g} s (single support)", **kick_row(sim, ctrl, forward_m, height_m)})
+                                 f"{swing_s:g} s (single support)", **kick_row(sim, ctrl, forward_m, height_m, swing_s)})
         print(f"done: kick {forward_m} m", flush=True)
     add("walk 2 m forward, turn 90 deg (stepping)", track(sim, walk_motion(sim, 2.0, 90.0), ctrl))
     for skill in args.locomotion:

@@ -6,9 +6,10 @@ joint accelerations and contact wrenches; its joint torques go to the motors. Th
 is a sum of named tasks whose weights and gains all sit in `ControllerConfig`:
 
     task          frame / quantity             target
-    left/right_foot   left_foot / right_foot   where the sole was at reset (planted), a planar
-                      (sole-centre frames)     contact (CoP rectangle, friction pyramid) while
-                                               the reference says the foot supports
+    left/right_foot   left_foot / right_foot   where the sole was at reset (planted); while the
+                      (sole-centre frames)     reference says the foot supports, a SoleContact:
+                                               four unilateral point contacts at the corners of
+                                               the CoP rectangle, each in its friction pyramid
     com_xy        centre of mass, x y          capture-point (DCM) feedback: the ZMP the law asks
                                                for is clamped to the support polygon
     com_z         centre of mass, z            standing height + the reference's offset
@@ -17,6 +18,14 @@ is a sum of named tasks whose weights and gains all sit in `ControllerConfig`:
 
 plus the URDF's torque limits and joint limits as hard constraints, MuJoCo's joint
 damping as a known force and its armature as rotor inertia.
+
+Why corners and not placo's planar contact: a planar contact (Contact6D) bounds the CoP
+and the sole's force but not its yaw moment, while the floor turns a sole only through
+friction at its corners (MuJoCo's box sole touches at four). In single support the QP
+then planned on yaw moments the floor could not give and the standing foot spun: of 12
+kicks on one foot (1-2 s swings, 20-30 cm ahead) 1 held with planar contacts, 9 with
+corner contacts (bench/balance_ladder.py has three of them). The corners cost about
+0.2 ms more a solve; `ControllerConfig(sole_contact="planar")` keeps placo's planar contact.
 
 Safety:
 - a solve that fails (`success` False or non-finite torques) is retried once relaxed
@@ -83,7 +92,7 @@ class ControllerConfig:
     weights are soft-task weights of placo's QP, gains kp in 1/s^2, kd in 1/s)."""
 
     physics_steps_per_tick: int = 2  # 2 x 2 ms = 4 ms: 250 Hz control
-    # feet: soft frame tasks on the sole frames + planar contacts
+    # feet: soft frame tasks on the sole frames + SoleContacts (point contacts at the CoP rectangle's corners)
     foot_priority: str = "soft"
     foot_position_weight: float = 1e3
     foot_orientation_weight: float = 1e3
@@ -91,10 +100,13 @@ class ControllerConfig:
     step_swing_weight: float = 1e3  # a step's swing foot following the walk pattern
     touchdown_reach_m: float = 0.01  # a step's foot that should be down but is not reaches this far below the floor
     foot_kp: float = 1000.0
-    sole_length_m: float = 0.18  # CoP rectangle (the sole box is 0.208 x 0.0756 m)
+    sole_length_m: float = 0.18  # CoP rectangle: the corner contacts (the sole box is 0.208 x 0.0756 m)
     sole_width_m: float = 0.065
     friction_coefficient: float = 0.8  # the floor's is 1.0
-    contact_moment_weight: float = 1e-3
+    sole_contact: str = "corners"  # "corners" or "planar" (SoleContact); planar: 1 of 12 single-support kicks held
+    contact_moment_weight: float = 1e-3  # a planar contact's cost on its moments
+    corner_force_weight: float = 1e-5  # a small cost on the corner forces spreads them (1e-4 fell in 4 s of walking
+    # backward, 1e-6 to 1e-8 and 0 fell at 23 s of it; 1e-5 holds)
     # centre of mass
     com_priority: str = "soft"
     com_xy_weight: float = 10.0
@@ -122,6 +134,8 @@ class ControllerConfig:
     fallen_damping_nm_s_per_rad: float = 2.0  # after a fall, until reset: damping only
 
     def __post_init__(self):
+        if self.sole_contact not in ("corners", "planar"):
+            raise ValueError(f"ControllerConfig.sole_contact must be 'corners' or 'planar', got {self.sole_contact!r}")
         for name in ("foot_priority", "com_priority", "posture_priority"):
             if getattr(self, name) not in ("soft", "hard"):
                 raise ValueError(f"ControllerConfig.{name} must be 'soft' or 'hard', got {getattr(self, name)!r}")
@@ -200,29 +214,44 @@ class FallDetector:
 # ----------------------------------------------------------------------------- the placo model
 
 
-def g1_urdf_with_soles() -> tuple[str, str]:
+CORNER_SIGNS = ((1, 1), (1, -1), (-1, -1), (-1, 1))  # the CoP rectangle's corners (x, y) in the sole frame
+
+
+def corner_frame(side: str, k: int) -> str:
+    return f"{side}_foot_corner{k}"
+
+
+def g1_urdf_with_soles(contact_rectangle_m: tuple[float, float] | None = None) -> tuple[str, str]:
     """(URDF folder, URDF text) of the G1 with absolute mesh paths and fixed frames
-    `left_foot` / `right_foot` at the sole centres (z up), for the planar contacts."""
+    `left_foot` / `right_foot` at the sole centres (z up), and, given contact_rectangle_m
+    (length, width), `{side}_foot_corner{k}` at its corners (CORNER_SIGNS), for the
+    corner contacts."""
     urdf = g1.g1_urdf_path()
     text = urdf.read_text().replace(g1.MESH_URI_PREFIX, f"{g1.g1_mesh_dir(urdf)}/")
     x, y, z = SOLE_IN_ANKLE_M
+    frames = [(f"{side}_foot", side, x, y) for side in SIDES]
+    if contact_rectangle_m is not None:
+        half_x, half_y = contact_rectangle_m[0] / 2, contact_rectangle_m[1] / 2
+        frames += [(corner_frame(side, k), side, x + sx * half_x, y + sy * half_y)
+                   for side in SIDES for k, (sx, sy) in enumerate(CORNER_SIGNS)]
     extra = "".join(
-        f'<link name="{side}_foot"/><joint name="{side}_foot_fixed" type="fixed">'
-        f'<origin xyz="{x} {y} {z}" rpy="0 0 0"/><parent link="{side}_ankle_roll_link"/>'
-        f'<child link="{side}_foot"/></joint>\n' for side in SIDES)
+        f'<link name="{name}"/><joint name="{name}_fixed" type="fixed">'
+        f'<origin xyz="{fx} {fy} {z}" rpy="0 0 0"/><parent link="{side}_ankle_roll_link"/>'
+        f'<child link="{name}"/></joint>\n' for name, side, fx, fy in frames)
     return str(urdf.parent), text.replace("</robot>", extra + "</robot>")
 
 
-@lru_cache(maxsize=1)
-def _urdf() -> tuple[str, str]:
-    return g1_urdf_with_soles()
+@lru_cache(maxsize=4)
+def _urdf(contact_rectangle_m: tuple[float, float] | None) -> tuple[str, str]:
+    return g1_urdf_with_soles(contact_rectangle_m)
 
 
-def load_g1_placo_with_soles():
-    """A placo RobotWrapper of the G1 with sole frames and MuJoCo's armature as rotor inertia."""
+def load_g1_placo_with_soles(contact_rectangle_m: tuple[float, float] | None = None):
+    """A placo RobotWrapper of the G1 with sole frames (and corner frames of
+    contact_rectangle_m, see g1_urdf_with_soles) and MuJoCo's armature as rotor inertia."""
     import placo
 
-    root, text = _urdf()
+    root, text = _urdf(None if contact_rectangle_m is None else tuple(float(v) for v in contact_rectangle_m))
     robot = placo.RobotWrapper(root, placo.Flags.ignore_collisions, text)
     names = tuple(robot.joint_names())
     if names != g1.JOINT_NAMES:
@@ -278,12 +307,77 @@ def _clamp_to_polygon(p: np.ndarray, polygon: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- the controller
 
 
+class SoleContact:
+    """One sole's contact with the floor, on or off (`active`), in the form
+    ControllerConfig.sole_contact names: "corners" (default), unilateral point contacts at
+    the four corners of the CoP rectangle, on position tasks held where the sole is planted
+    (`hold`), whose friction pyramids bound the sole's yaw moment as the floor does; or
+    "planar", placo's planar contact on the sole's frame task (Contact6D: the CoP in the
+    rectangle, the force in its pyramid, the yaw moment unbounded), about 0.2 ms a solve
+    cheaper (`egoprimo bench --only control`)."""
+
+    def __init__(self, solver, side: str, foot_task, config: "ControllerConfig"):
+        self.side, self._config = side, config
+        self._corners_form = config.sole_contact == "corners"
+        self._planar, self._tasks, self._corners = None, [], []
+        if not self._corners_form:
+            self._planar = solver.add_planar_contact(foot_task)
+            self._planar.length, self._planar.width, self._planar.mu = (config.sole_length_m, config.sole_width_m,
+                                                                         config.friction_coefficient)
+            self._planar.weight_moments, self._planar.weight_forces, self._planar.weight_tangentials = (
+                config.contact_moment_weight, 0.0, 0.0)
+        else:
+            for k in range(len(CORNER_SIGNS)):
+                task = solver.add_position_task(corner_frame(side, k), np.zeros(3))
+                task.kp = config.foot_kp
+                corner = solver.add_point_contact(task)
+                corner.unilateral, corner.mu, corner.weight_forces = (True, config.friction_coefficient,
+                                                                      config.corner_force_weight)
+                self._tasks.append(task)
+                self._corners.append(corner)
+        self._active, self._priority = True, config.foot_priority
+        self._configure()
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    @active.setter
+    def active(self, on: bool) -> None:
+        self._active = bool(on)
+        self._configure()
+
+    @property
+    def priority(self) -> str:
+        """The corner tasks' priority, "soft" or "hard" (ControllerConfig.foot_priority; the relaxed re-solve softens it)."""
+        return self._priority
+
+    @priority.setter
+    def priority(self, priority: str) -> None:
+        self._priority = priority
+        self._configure()
+
+    def _configure(self) -> None:
+        if self._planar is not None:
+            self._planar.active = self._active
+        weight = self._config.foot_position_weight if self._active else 0.0
+        for k, (task, corner) in enumerate(zip(self._tasks, self._corners)):
+            corner.active = self._active
+            task.configure(f"{self.side}_corner{k}", self._priority, weight)
+
+    def hold(self, T_world_sole: np.ndarray) -> None:
+        """Hold the corners where they are on a sole at T_world_sole (4, 4)."""
+        half = np.array([self._config.sole_length_m / 2, self._config.sole_width_m / 2])
+        for task, (sx, sy) in zip(self._tasks, CORNER_SIGNS):
+            task.target_world = T_world_sole[:3, :3] @ np.array([sx * half[0], sy * half[1], 0.0]) + T_world_sole[:3, 3]
+
+
 @dataclass
 class ControllerTasks:
     """The named tasks and contacts of the QP (placo objects)."""
 
     feet: dict  # side -> DynamicsFrameTask on the sole frame
-    contacts: dict  # side -> Contact6D (planar)
+    contacts: dict  # side -> SoleContact
     com_xy: object
     com_z: object
     torso: object
@@ -315,7 +409,8 @@ class WholeBodyController:
 
         self._placo = placo
         self.config = config
-        self.robot = load_g1_placo_with_soles()
+        self.robot = load_g1_placo_with_soles(
+            (config.sole_length_m, config.sole_width_m) if config.sole_contact == "corners" else None)
         self._q_idx = np.array([self.robot.get_joint_offset(n) for n in g1.JOINT_NAMES])
         self._v_idx = np.array([self.robot.get_joint_v_offset(n) for n in g1.JOINT_NAMES])
         self.torque_limits_nm = np.asarray(self.robot.model.effortLimit)[self._v_idx].copy()  # (29,)
@@ -358,10 +453,7 @@ class WholeBodyController:
             task = s.add_frame_task(frame, self.robot.get_T_world_frame(frame))
             task.configure(f"{side}_foot", c.foot_priority, c.foot_position_weight, c.foot_orientation_weight)
             task.position().kp = task.orientation().kp = c.foot_kp
-            contact = s.add_planar_contact(task)
-            contact.length, contact.width, contact.mu = c.sole_length_m, c.sole_width_m, c.friction_coefficient
-            contact.weight_moments, contact.weight_forces, contact.weight_tangentials = c.contact_moment_weight, 0.0, 0.0
-            feet[side], contacts[side] = task, contact
+            feet[side], contacts[side] = task, SoleContact(s, side, task, c)
         com_xy = s.add_com_task(self.robot.com_world())
         com_xy.mask.set_axises("xy", "task")
         com_xy.configure("com_xy", c.com_priority, c.com_xy_weight)
@@ -405,6 +497,7 @@ class WholeBodyController:
             self._planted[side] = T.copy()
             self.tasks.feet[side].T_world_frame = T
             self.tasks.contacts[side].active = True
+            self.tasks.contacts[side].hold(T)
         self.com_stand_m = self.robot.com_world().copy()
         self._q_ref = np.clip(np.asarray(state.joint_pos_rad, float), *self._joint_limits.T)
         self._qd_ref = np.zeros(len(g1.JOINT_NAMES))
@@ -541,6 +634,9 @@ class WholeBodyController:
         if not any(active):  # never leave the QP without support while the robot stands
             for side in SIDES:
                 t.contacts[side].active = True
+        for side in SIDES:
+            if t.contacts[side].active:
+                t.contacts[side].hold(self._planted[side])
         margin = c.support_margin_m if steps is None else c.step_support_margin_m
         polygon = self._support_polygon(margin_m=margin)
         com = self.robot.com_world()
@@ -575,7 +671,7 @@ class WholeBodyController:
             if not self.tasks.contacts[side].active:
                 continue
             T = self.robot.get_T_world_frame(frame)
-            for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
+            for sx, sy in CORNER_SIGNS:
                 corners.append((T[:3, :3] @ np.array([sx * half[0], sy * half[1], 0.0]) + T[:3, 3])[:2])
         return convex_hull_ccw(np.array(corners))
 
@@ -599,6 +695,7 @@ class WholeBodyController:
         was_active = {side: t.contacts[side].active for side in SIDES}
         for i, side in enumerate(SIDES):
             t.contacts[side].active = was_active[side] and bool(state.foot_contact[i])
+            t.contacts[side].priority = "soft"
             t.feet[side].configure(f"{side}_foot", "soft", c.foot_position_weight, c.foot_orientation_weight)
         t.com_xy.configure("com_xy", "soft", k * c.com_xy_weight)
         t.com_z.configure("com_z", "soft", k * c.com_z_weight)
@@ -613,6 +710,7 @@ class WholeBodyController:
             self.solver.enable_joint_limits(True)
             for side in SIDES:
                 t.contacts[side].active = was_active[side]
+                t.contacts[side].priority = c.foot_priority
                 t.feet[side].configure(f"{side}_foot", c.foot_priority, c.foot_position_weight,
                                        c.foot_orientation_weight)
             t.com_xy.configure("com_xy", c.com_priority, c.com_xy_weight)

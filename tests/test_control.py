@@ -174,3 +174,5 @@ def test_config_is_validated():
         ControllerConfig(foot_priority="scaled")
     with pytest.raises(ValueError, match="com_xy_weight"):
         ControllerConfig(com_xy_weight=-1.0)
+    with pytest.raises(ValueError, match="sole_contact must be 'corners' or 'planar'"):
+        ControllerConfig(sole_contact="flat")

@@ -10,6 +10,7 @@ is a sum of named tasks whose weights and gains all sit in `ControllerConfig`:
                       (sole-centre frames)     reference says the foot supports, a SoleContact:
                                                four unilateral point contacts at the corners of
                                                the CoP rectangle, each in its friction pyramid
+                                               (or placo's planar contact: `sole_contact`)
     com_xy        centre of mass, x y          capture-point (DCM) feedback: the ZMP the law asks
                                                for is clamped to the support polygon
     com_z         centre of mass, z            standing height + the reference's offset
@@ -318,9 +319,8 @@ class SoleContact:
 
     def __init__(self, solver, side: str, foot_task, config: "ControllerConfig"):
         self.side, self._config = side, config
-        self._corners_form = config.sole_contact == "corners"
         self._planar, self._tasks, self._corners = None, [], []
-        if not self._corners_form:
+        if config.sole_contact == "planar":
             self._planar = solver.add_planar_contact(foot_task)
             self._planar.length, self._planar.width, self._planar.mu = (config.sole_length_m, config.sole_width_m,
                                                                          config.friction_coefficient)

@@ -344,18 +344,15 @@ class SoleContact:
 
     @active.setter
     def active(self, on: bool) -> None:
-        self._active = bool(on)
-        self._configure()
+        self.set(on, self._priority)
 
-    @property
-    def priority(self) -> str:
-        """The corner tasks' priority, "soft" or "hard" (ControllerConfig.foot_priority; the relaxed re-solve softens it)."""
-        return self._priority
-
-    @priority.setter
-    def priority(self, priority: str) -> None:
-        self._priority = priority
-        self._configure()
+    def set(self, on: bool, priority: str) -> None:
+        """Switch the contact on or off, its corner tasks at `priority` ("soft" or "hard":
+        ControllerConfig.foot_priority; the relaxed re-solve softens them). The placo
+        objects are touched only on a change (this runs every control tick)."""
+        if (bool(on), priority) != (self._active, self._priority):
+            self._active, self._priority = bool(on), priority
+            self._configure()
 
     def _configure(self) -> None:
         if self._planar is not None:
@@ -496,7 +493,7 @@ class WholeBodyController:
             self.T_world_sole_start[side] = T
             self._planted[side] = T.copy()
             self.tasks.feet[side].T_world_frame = T
-            self.tasks.contacts[side].active = True
+            self.tasks.contacts[side].set(True, self.config.foot_priority)
             self.tasks.contacts[side].hold(T)
         self.com_stand_m = self.robot.com_world().copy()
         self._q_ref = np.clip(np.asarray(state.joint_pos_rad, float), *self._joint_limits.T)
@@ -617,6 +614,7 @@ class WholeBodyController:
             contact.active = self._contacts_ref[i] and (contact.active or bool(feet_down[i]))
             if contact.active and not was_active:  # touchdown: the foot is held where it landed
                 self._planted[side] = flatten_sole(self.robot.get_T_world_frame(frame))
+                contact.hold(self._planted[side])
             if contact.active or steps is None:
                 task.T_world_frame = self._planted[side]
                 task.position().dtarget_world = np.zeros(3)
@@ -634,9 +632,6 @@ class WholeBodyController:
         if not any(active):  # never leave the QP without support while the robot stands
             for side in SIDES:
                 t.contacts[side].active = True
-        for side in SIDES:
-            if t.contacts[side].active:
-                t.contacts[side].hold(self._planted[side])
         margin = c.support_margin_m if steps is None else c.step_support_margin_m
         polygon = self._support_polygon(margin_m=margin)
         com = self.robot.com_world()
@@ -694,8 +689,7 @@ class WholeBodyController:
         k = c.relaxed_weight_scale
         was_active = {side: t.contacts[side].active for side in SIDES}
         for i, side in enumerate(SIDES):
-            t.contacts[side].active = was_active[side] and bool(state.foot_contact[i])
-            t.contacts[side].priority = "soft"
+            t.contacts[side].set(was_active[side] and bool(state.foot_contact[i]), "soft")
             t.feet[side].configure(f"{side}_foot", "soft", c.foot_position_weight, c.foot_orientation_weight)
         t.com_xy.configure("com_xy", "soft", k * c.com_xy_weight)
         t.com_z.configure("com_z", "soft", k * c.com_z_weight)
@@ -709,8 +703,7 @@ class WholeBodyController:
             self.solver.enable_torque_limits(True)
             self.solver.enable_joint_limits(True)
             for side in SIDES:
-                t.contacts[side].active = was_active[side]
-                t.contacts[side].priority = c.foot_priority
+                t.contacts[side].set(was_active[side], c.foot_priority)
                 t.feet[side].configure(f"{side}_foot", c.foot_priority, c.foot_position_weight,
                                        c.foot_orientation_weight)
             t.com_xy.configure("com_xy", c.com_priority, c.com_xy_weight)

@@ -78,17 +78,22 @@ def quat_wxyz_to_axis_angle(quat_wxyz: torch.Tensor) -> torch.Tensor:
     return v * scale[..., None]
 
 
-@_numpy_or_torch
-def quat_wxyz_to_matrix(quat_wxyz: torch.Tensor) -> torch.Tensor:
-    """(..., 4) quaternion wxyz (normalised here) -> (..., 3, 3) rotation matrix."""
-    q = quat_wxyz / torch.linalg.norm(quat_wxyz, dim=-1, keepdim=True)
-    w, x, y, z = q.unbind(-1)
+def quat_wxyz_to_matrix(quat_wxyz: Array) -> Array:
+    """(..., 4) quaternion wxyz (normalised here) -> (..., 3, 3) rotation matrix.
+
+    Written for numpy and torch alike (no conversion): the controller calls it every tick."""
+    xp = torch if isinstance(quat_wxyz, torch.Tensor) else np
+    if xp is np:
+        quat_wxyz = np.asarray(quat_wxyz)
+        quat_wxyz = quat_wxyz.astype(np.result_type(quat_wxyz.dtype, np.float32), copy=False)  # ints -> float64
+    q = quat_wxyz / xp.sqrt((quat_wxyz * quat_wxyz).sum(-1))[..., None]
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     rows = [
         1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
         2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
     ]
-    return torch.stack(rows, dim=-1).reshape(q.shape[:-1] + (3, 3))
+    return xp.stack(rows, -1).reshape(tuple(q.shape[:-1]) + (3, 3))
 
 
 @_numpy_or_torch

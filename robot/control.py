@@ -296,7 +296,7 @@ def _check_step_targets(steps: StepTargets) -> None:
 
 def _clamp_to_polygon(p: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """The point of the convex CCW `polygon` (K, 2) nearest to `p` (2,) (p itself if inside)."""
-    edges = np.roll(polygon, -1, axis=0) - polygon  # (K, 2)
+    edges = np.concatenate([polygon[1:], polygon[:1]]) - polygon  # (K, 2)
     rel = p - polygon
     if np.all(edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0] >= 0):
         return p

@@ -372,18 +372,19 @@ def _closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
     return a + s * ab
 
 
-def _cross2(a, b) -> float:
-    return float(a[0] * b[1] - a[1] * b[0])
+def _turns_left(o, a, b) -> bool:
+    """o -> a -> b turns counter-clockwise (points as (x, y) tuples; plain floats: this runs every control tick)."""
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]) > 0
 
 
 def convex_hull_ccw(points: np.ndarray) -> np.ndarray:
     """(N, 2) -> (M, 2) convex hull, counter-clockwise (Andrew's monotone chain)."""
-    pts = sorted(map(tuple, np.round(points, 12)))
+    pts = sorted(map(tuple, np.round(points, 12).tolist()))
 
     def half(seq):
         out = []
         for p in seq:
-            while len(out) >= 2 and _cross2(np.subtract(out[-1], out[-2]), np.subtract(p, out[-2])) <= 0:
+            while len(out) >= 2 and not _turns_left(out[-2], out[-1], p):
                 out.pop()
             out.append(p)
         return out

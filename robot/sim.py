@@ -34,6 +34,30 @@ class TorqueCommandError(EgoPriMoError, ValueError):
     the previous command."""
 
 
+def cull_meshes_outside_view(scene, cam_pos_m: np.ndarray, R_world_cam: np.ndarray, fovy_deg: float,
+                             aspect: float) -> int:
+    """Drop from a MuJoCo scene (mjvScene, after update_scene) the mesh geoms whose bounding
+    sphere lies wholly outside the camera's view, so they cost no rasterising; the pixels
+    are the same. The G1's 290k mesh triangles are most of a head-camera render on the
+    CPU (llvmpipe) though the camera sees few of them. R_world_cam: MuJoCo's camera axes
+    (x right, y up, looking along -z); aspect: width / height. Returns how many were dropped."""
+    mj = import_mujoco()
+    tan_y = np.tan(np.deg2rad(fovy_deg) / 2)
+    half_tans = (tan_y * aspect, tan_y)  # x, y
+    cos_half = [1.0 / np.sqrt(1.0 + t * t) for t in half_tans]
+    dropped = 0
+    for geom in scene.geoms[: scene.ngeom]:
+        if geom.type != mj.mjtGeom.mjGEOM_MESH:
+            continue
+        x, y, z_back = R_world_cam.T @ (np.asarray(geom.pos) - cam_pos_m)
+        depth, radius = -z_back, geom.modelrbound
+        # outside a side plane: (|x| - depth tan(h)) cos(h) > radius; behind the camera: depth < -radius
+        if depth < -radius or any((abs(v) - depth * t) * c > radius for v, t, c in zip((x, y), half_tans, cos_half)):
+            geom.type = mj.mjtGeom.mjGEOM_NONE
+            dropped += 1
+    return dropped
+
+
 @dataclass(frozen=True)
 class RobotState:
     """What the robot reports. World frame; arrays in JOINT_NAMES order.
@@ -229,6 +253,9 @@ class SimulatedG1(Robot):
             raise KeyError(f"no camera {camera!r}; the G1 has {g1.HEAD_CAMERA!r} and {g1.D435_CAMERA!r}")
         renderer = self._renderer(int(width), int(height))
         renderer.update_scene(self.data, camera=camera_id)
+        cull_meshes_outside_view(renderer.scene, self.data.cam_xpos[camera_id],
+                                 self.data.cam_xmat[camera_id].reshape(3, 3),
+                                 float(self.model.cam_fovy[camera_id]), int(width) / int(height))
         return renderer.render()
 
     def render_head_camera(self, width: int = 128, height: int = 128) -> np.ndarray:

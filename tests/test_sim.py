@@ -9,7 +9,7 @@ from engine.data.clip import SceneObject
 from engine.scene import Scene, import_mujoco
 from engine.synth.render import project_points
 from robot import g1
-from robot.sim import PDGains, Robot, RobotState, SimulatedG1, TorqueCommandError
+from robot.sim import PDGains, Robot, RobotState, SimulatedG1, TorqueCommandError, cull_meshes_outside_view
 
 mujoco = import_mujoco()
 
@@ -144,3 +144,30 @@ def test_d435_renders(fresh):
     assert image.shape == (48, 64, 3) and image.std() > 1
     with pytest.raises(KeyError, match="no camera 'eye'"):
         fresh.render_camera("eye", 8, 8)
+
+
+@pytest.mark.parametrize("camera, size", [(g1.HEAD_CAMERA, (128, 128)), (g1.D435_CAMERA, (64, 48))])
+def test_culling_meshes_outside_the_view_leaves_the_pixels_as_they_were(fresh, camera, size):
+    """The head camera's renders drop the G1 meshes it cannot see: the same image as MuJoCo's
+    own renderer draws with every mesh, standing and with the hands raised into the view."""
+    width, height = size
+    plain = mujoco.Renderer(fresh.model, height=height, width=width)
+    camera_id = mujoco.mj_name2id(fresh.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    raised = {"shoulder_pitch": -1.4, "elbow": -0.3, "shoulder_roll": 0.0}  # forearms up before the face
+    try:
+        for pose in ({}, raised):
+            for side in ("left", "right"):
+                for joint, angle in pose.items():
+                    address = fresh.model.jnt_qposadr[fresh.model.joint(f"{side}_{joint}_joint").id]
+                    fresh.data.qpos[address] = angle
+            mujoco.mj_forward(fresh.model, fresh.data)
+            plain.update_scene(fresh.data, camera=camera_id)
+            meshes = sum(g.type == mujoco.mjtGeom.mjGEOM_MESH for g in plain.scene.geoms[: plain.scene.ngeom])
+            expected = plain.render()
+            np.testing.assert_array_equal(fresh.render_camera(camera, width, height), expected)
+            dropped = cull_meshes_outside_view(plain.scene, fresh.data.cam_xpos[camera_id],
+                                               fresh.data.cam_xmat[camera_id].reshape(3, 3),
+                                               float(fresh.model.cam_fovy[camera_id]), width / height)
+            assert 0 < dropped < meshes  # something is culled, and not everything (the head's own mesh holds the camera)
+    finally:
+        plain.close()

@@ -83,7 +83,10 @@ class KickBall(Skill):
                   "recover_s": float(rng.uniform(0.7, 0.9)), "toe_pitch_deg": float(rng.uniform(15.0, 35.0))}
         params["prestep_s"] = float(rng.uniform(0.4, 0.5)) if params["distance_m"] > self.PRESTEP_BEYOND_M else 0.0
         phases = ("prestep_s", "approach_s", "windup_s", "strike_s", "recover_s")
-        scale = min(1.0, (params["duration_s"] - 0.3) / sum(params[p] for p in phases))
+        # besides the phases, plan() spends 0.15 s before moving, 0.1 s standing at the end and a frame of
+        # rounding (0.3 s), and a walk-up's 0.02 s pause plus the strike's rounding to a frame
+        reserve_s = 0.3 + (0.05 if params["prestep_s"] > 0 else 0.0)
+        scale = min(1.0, (params["duration_s"] - reserve_s) / sum(params[p] for p in phases))
         for p in phases:  # a short budget: the same kick, quicker
             params[p] *= scale
         return params

@@ -68,11 +68,19 @@ class StepConfig:
     preview_timesteps: int = 48
     path_tolerance_m: float = 0.10  # waypoints keep the walk this close to the reference's stances' path
     max_waypoint_steps: int = 200  # a plan with more footsteps than this is refused
-    free_swings: bool = False  # carry out the reference's kicks and lifts in single support (SwingPlan); off:
-    # a 20 cm lift over 2 s holds, but the retargeted synthetic kicks (20 cm, 1.1 s) and a 15 cm lift in 1 s roll
-    # or spin the standing foot and fall; the kick's approach and landing are still walked
+    free_swings: bool = False  # carry out the reference's kicks and lifts in single support (SwingPlan), their
+    # paths fitted into the envelope below; off: the kick's approach and landing are walked, the swing left out.
+    # Off by default: of the synthetic world's first 9 kicks (seed 0), retargeted, 5 hold with it and 4 fall 1-13
+    # times, in the swing or in the walk after it (the capture point lags in the first double support)
     swing_shift_s: float = 1.5  # a free swing's balance shift onto the standing foot (and back); the last third holds
     swing_slowdown: float = 1.0  # a free swing plays the reference's path this much slower
+    # a free swing's path is fitted into the envelope the G1 was seen to hold on one foot (the balance ladder's
+    # kicks, kick_swing_path): its sole flat, at most this far ahead of / behind where it lands and this high,
+    # over at least swing_min_s (the reference's path is scaled, not clipped: its shape and timing are kept)
+    swing_forward_max_m: float = 0.25
+    swing_back_max_m: float = 0.10
+    swing_height_max_m: float = 0.12
+    swing_min_s: float = 1.0
 
     def __post_init__(self):
         positive = ("single_support_s", "double_support_ratio", "start_end_double_support_ratio", "foot_height_m",
@@ -133,14 +141,15 @@ def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
-def side_by_side(left: np.ndarray, right: np.ndarray) -> Pair:
+def side_by_side(left: np.ndarray, right: np.ndarray, spacing_m: float | None = None) -> Pair:
     """The stance a pair of soles stands for: both feet side by side about their midpoint,
-    facing their mean heading, as far apart (across that heading) as the pair."""
+    facing their mean heading, as far apart (across that heading) as the pair, or
+    spacing_m apart when given."""
     yaw_l, yaw_r = yaw_of(left[:3, :3]), yaw_of(right[:3, :3])
     heading = yaw_r + 0.5 * _wrap(yaw_l - yaw_r)
     mid = 0.5 * (left[:3, 3] + right[:3, 3])
     across = np.array([-math.sin(heading), math.cos(heading), 0.0])  # toward the left foot
-    half = 0.5 * abs(float((left[:3, 3] - right[:3, 3]) @ across))
+    half = 0.5 * (abs(float((left[:3, 3] - right[:3, 3]) @ across)) if spacing_m is None else spacing_m)
     pair = []
     for sign in (1.0, -1.0):
         T = np.eye(4)
@@ -257,8 +266,10 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
     """Footsteps from the feet (T_left, T_right: measured sole poses) through each
     waypoint pair, within the step limits, and their walk pattern from the measured CoM
     (3,). q_robot: placo configuration of the robot (only its frames are read; default
-    the URDF's zero pose, which is enough for planning). Raises WalkPlanError without
-    waypoints or when the steps would exceed config.max_waypoint_steps."""
+    the URDF's zero pose, which is enough for planning). Each goal is taken at the feet's
+    current spacing, about its midpoint. Raises WalkPlanError without waypoints, when the
+    steps would exceed config.max_waypoint_steps, when placo's footstep planner does not
+    reach a goal or its walk pattern generator finds no CoM trajectory."""
     import placo
 
     if not waypoints:
@@ -273,7 +284,9 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
     footsteps: list[Footstep] = [Footstep("left", current[0]), Footstep("right", current[1])]
     flying = "left"
     for goal in waypoints:
-        goal = (flatten_sole(goal[0]), flatten_sole(goal[1]))
+        # placo's naive planner puts the feet params.feet_spacing apart and never reaches a stance of another
+        # spacing (a 29 cm goal from 24 cm took its cap of 100 footsteps): each goal is put at the walk's spacing
+        goal = side_by_side(flatten_sole(goal[0]), flatten_sole(goal[1]), spacing)
         move, turn = _pair_change(current, goal)
         if move < 0.01 and turn < math.radians(2.0):
             continue
@@ -292,6 +305,11 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
             left = next(f for f in reversed(footsteps) if f.side == "left").T_world_sole
             right = next(f for f in reversed(footsteps) if f.side == "right").T_world_sole
             current = (left, right)
+        off_m, off_rad = _pair_change(current, goal)
+        if off_m > 0.02 or off_rad > math.radians(3.0):
+            mid = np.round(0.5 * (goal[0][:2, 3] + goal[1][:2, 3]), 2).tolist()
+            raise WalkPlanError(f"placo's footstep planner did not reach the stance at {mid} m: its {len(new)} "
+                                f"footsteps end {off_m:.2f} m and {math.degrees(off_rad):.0f} deg from it")
         if len(footsteps) - 2 > config.max_waypoint_steps:
             raise WalkPlanError(f"the walk needs more than {config.max_waypoint_steps} footsteps; "
                                 "split the reference or raise StepConfig.max_waypoint_steps")
@@ -302,7 +320,11 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
         robot.state.q = np.asarray(q_robot, float)
     robot.update_kinematics()
     supports = placo.FootstepsPlanner.make_supports(placo_steps, 0.0, True, params.has_double_support(), True)
-    trajectory = placo.WalkPatternGenerator(robot, params).plan(supports, com_world_m, 0.0)
+    try:
+        trajectory = placo.WalkPatternGenerator(robot, params).plan(supports, com_world_m, 0.0)
+    except RuntimeError as error:  # placo's ZMP preview QP found no CoM trajectory for these footsteps
+        raise WalkPlanError(f"placo's walk pattern generator failed on {len(footsteps) - 2} footsteps from the CoM at "
+                            f"{np.round(com_world_m, 3).tolist()} m: {error}") from error
     return WalkPlan(trajectory, footsteps, float(com_world_m[2]))
 
 
@@ -480,6 +502,30 @@ def run_swing(sim, controller, plan: SwingPlan, settle_s: float = 0.5) -> SwingR
                        tuple(bool(c) for c in sim.observe().foot_contact))
 
 
+def fit_swing_to_envelope(path: np.ndarray, forward_max_m: float, back_max_m: float,
+                          height_max_m: float) -> np.ndarray:
+    """(n, 4, 4) a free swing's sole path (in the standing sole's frame) fitted into what
+    the G1 holds on one foot: the sole kept flat, its heading turning evenly from lift-off
+    to landing (a retargeted kick's pointed foot reads as a 60-95 degree yaw mid-swing,
+    which spun the robot over), across the standing sole where the reference lands (a kick
+    that swung 3 cm outward tipped the robot toward the swinging side), its excursion ahead
+    of and behind the landing point and its height each scaled down (never up) to the
+    limits (m); the timing is the reference's."""
+    n = len(path)
+    yaw0, yaw1 = yaw_of(path[0][:3, :3]), yaw_of(path[-1][:3, :3])
+    out = np.repeat(np.eye(4)[None], n, axis=0)
+    out[:, :3, :3] = rot.rotation_about_z(yaw0 + _wrap(yaw1 - yaw0) * np.linspace(0.0, 1.0, n))
+    x_land = float(path[-1, 0, 3])
+    dx = path[:, 0, 3] - x_land
+    ahead, behind = max(float(dx.max()), 1e-9), max(float(-dx.min()), 1e-9)
+    dx = np.where(dx > 0, dx * min(1.0, forward_max_m / ahead), dx * min(1.0, back_max_m / behind))
+    z = np.maximum(path[:, 2, 3], 0.0)
+    out[:, 0, 3] = x_land + dx
+    out[:, 1, 3] = path[-1, 1, 3]
+    out[:, 2, 3] = z * min(1.0, height_max_m / max(float(z.max()), 1e-9))
+    return out
+
+
 def _smoothstep(x: float) -> float:
     x = min(max(x, 0.0), 1.0)
     return x * x * (3 - 2 * x)
@@ -579,7 +625,10 @@ class StepSequence:
         i = SIDES.index(swing.side)
         before = swing.lift - 1
         T_ref_stand = flatten_sole(self._soles[before, 1 - i])
+        c = self.config
         path = np.array([np.linalg.inv(T_ref_stand) @ self._soles[k, i] for k in range(before, swing.land + 1)])
+        path = fit_swing_to_envelope(path, c.swing_forward_max_m, c.swing_back_max_m, c.swing_height_max_m)
+        slowdown = max(c.swing_slowdown, c.swing_min_s * self.fps / max(len(path) - 1, 1))
         self.swings_done += 1
-        return SwingPlan(swing.side, measured[1 - i], measured[i], path, self.fps, self.config.swing_shift_s,
-                         self.config.swing_shift_s, self.config.swing_slowdown)
+        return SwingPlan(swing.side, measured[1 - i], measured[i], path, self.fps, c.swing_shift_s, c.swing_shift_s,
+                         slowdown)

@@ -9,8 +9,9 @@ import pytest
 from robot.control import ControllerConfig, ControlReferenceError, StepTargets, WholeBodyController, track, walk_motion
 from robot.retarget import yaw_of
 from robot.sim import SimulatedG1
-from robot.stepping import (StepConfig, StepSequence, Swing, SwingPlan, WalkPlanError, flatten_sole, free_swings,
-                            kick_swing_path, plan_walk, run_swing, side_by_side, waypoints_from_soles)
+from robot.stepping import (StepConfig, StepSequence, Swing, SwingPlan, WalkPlanError, fit_swing_to_envelope,
+                            flatten_sole, free_swings, kick_swing_path, plan_walk, run_swing, side_by_side,
+                            waypoints_from_soles)
 
 
 def sole(x, y, yaw_deg=0.0):
@@ -103,6 +104,45 @@ def test_a_plan_alternates_feet_within_the_step_limits_and_ends_at_the_goal():
         plan_walk(*start, np.array([0.0, 0.0, 0.68]), [], config)
 
 
+
+def test_a_stance_wider_than_the_feet_is_walked_to_at_their_spacing():
+    """placo's naive planner keeps the feet its spacing apart: a 30 cm goal stance from 24 cm
+    took its cap of 100 footsteps (72 s of stepping in place before a kick); the goal is put
+    at the walk's spacing, about its midpoint."""
+    start = (sole(0.0, 0.12), sole(0.0, -0.12))
+    goal = (sole(0.27, 0.17), sole(0.27, -0.13))
+    plan = plan_walk(*start, np.array([0.0, 0.0, 0.68]), [goal])
+    assert plan.n_steps <= 6 and plan.duration_s < 8.0
+    left, right = (next(f for f in reversed(plan.footsteps) if f.side == side).T_world_sole for side in ("left", "right"))
+    np.testing.assert_allclose(left[:2, 3], [0.27, 0.14], atol=0.01)
+    np.testing.assert_allclose(right[:2, 3], [0.27, -0.10], atol=0.01)
+
+
+def test_a_free_swing_is_fitted_into_the_envelope_the_robot_holds():
+    """A retargeted kick's sole path (standing sole's frame): the heading turns evenly from
+    lift-off to landing, whatever the pointed foot read as mid-swing; the sole stays across
+    the standing one where it lands; the reach ahead of and behind the landing point and
+    the height are scaled down to the limits; a small swing in line is left as it was."""
+    n = 31
+    u = np.linspace(0.0, 1.0, n)
+    path = np.repeat(np.eye(4)[None], n, axis=0)
+    path[:, 0, 3] = np.interp(u, (0, 0.3, 0.6, 1), (-0.4, -0.45, 0.3, 0.02))
+    path[:, 1, 3] = -0.26 + 0.05 * np.sin(np.pi * u)
+    path[:, 2, 3] = 0.2 * np.sin(np.pi * u)
+    path[10, :3, :3] = [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]  # reads as a -90 degree heading
+    fitted = fit_swing_to_envelope(path, forward_max_m=0.25, back_max_m=0.10, height_max_m=0.12)
+    dx = fitted[:, 0, 3] - 0.02
+    assert math.isclose(dx.max(), 0.25) and math.isclose(dx.min(), -0.10) and math.isclose(fitted[:, 2, 3].max(), 0.12)
+    np.testing.assert_allclose(fitted[:, 1, 3], -0.26)
+    np.testing.assert_allclose(fitted[[0, -1], :3, 3], [[0.02 - 0.10 * 0.42 / 0.47, -0.26, 0.0], [0.02, -0.26, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(fitted[:, :3, :3], np.repeat(np.eye(3)[None], n, axis=0), atol=1e-12)
+    small = path.copy()
+    small[:, :3, :3] = np.eye(3)
+    small[:, 1, 3] = -0.26
+    small[:, 0, 3] = 0.02 + 0.1 * np.sin(np.pi * u)
+    small[:, 2, 3] = 0.05 * np.sin(np.pi * u)
+    np.testing.assert_allclose(fit_swing_to_envelope(small, 0.25, 0.10, 0.12), small, atol=1e-12)
+
 def test_non_finite_step_targets_are_refused():
     ctrl = WholeBodyController()
     good = StepTargets((np.eye(4), np.eye(4)), (np.zeros(3), np.zeros(3)), (True, True), np.zeros(2), np.zeros(2),
@@ -147,6 +187,29 @@ def _standing_robot(config=None):
     left, right = (ctrl.robot.get_T_world_frame(f) for f in ("left_foot", "right_foot"))
     return sim, ctrl, left, right
 
+
+
+@pytest.mark.slow
+def test_a_retargeted_synthetic_kick_is_swung_in_single_support():
+    """A kick of the synthetic world (the right foot, the ball 0.7 m ahead), retargeted and
+    tracked with free swings: the approach walked, the kick swung on one foot (its path
+    fitted into the envelope the robot holds), the last stance walked, and no fall."""
+    from engine.skeleton import joints_from_pose
+    from engine.synth.world import synthesize_clip
+    from robot.interactions import contact_interactions
+    from robot.retarget import Retargeter
+
+    clip = synthesize_clip(0, 1, skills=("kick_ball",), streams="full").clip
+    joints = joints_from_pose(clip.pose_aa, clip.trans)
+    reference = Retargeter(fps=clip.fps).retarget_clip(
+        joints, clip.fps, interactions=contact_interactions(joints, clip.scene, clip.fps))
+    sim = SimulatedG1(realtime=False)
+    try:
+        result = track(sim, reference, WholeBodyController(), step_config=StepConfig(free_swings=True))
+    finally:
+        sim.close()
+    assert result.swings == 1 and result.footsteps >= 4
+    assert result.falls == 0 and result.pd_fallbacks == 0, result.row()
 
 @pytest.mark.slow
 def test_a_slow_free_swing_lifts_a_foot_20_cm_in_single_support():

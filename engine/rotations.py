@@ -83,9 +83,11 @@ def quat_wxyz_to_matrix(quat_wxyz: Array) -> Array:
 
     Written for numpy and torch alike (no conversion): the controller calls it every tick."""
     xp = torch if isinstance(quat_wxyz, torch.Tensor) else np
-    if xp is np:
+    out_dtype = None
+    if xp is np:  # computed in float64, returned in the input's float dtype (float64 for ints), as the others
         quat_wxyz = np.asarray(quat_wxyz)
-        quat_wxyz = quat_wxyz.astype(np.result_type(quat_wxyz.dtype, np.float32), copy=False)  # ints -> float64
+        out_dtype = quat_wxyz.dtype if np.issubdtype(quat_wxyz.dtype, np.floating) else np.float64
+        quat_wxyz = quat_wxyz.astype(np.float64, copy=False)
     q = quat_wxyz / xp.sqrt((quat_wxyz * quat_wxyz).sum(-1))[..., None]
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     rows = [
@@ -93,7 +95,8 @@ def quat_wxyz_to_matrix(quat_wxyz: Array) -> Array:
         2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
     ]
-    return xp.stack(rows, -1).reshape(tuple(q.shape[:-1]) + (3, 3))
+    matrix = xp.stack(rows, -1).reshape(tuple(q.shape[:-1]) + (3, 3))
+    return matrix if out_dtype is None else matrix.astype(out_dtype, copy=False)
 
 
 @_numpy_or_torch

@@ -302,7 +302,10 @@ def test_image_cache_hits_second_time(tmp_path, frames):
     assert (cache.hits, cache.misses) == (3, 3)
     np.testing.assert_array_equal(first.pooled, second.pooled)
     np.testing.assert_array_equal(first.grid, second.grid)
-    encoder.encode(frames, grid=0)  # other options, other keys
+    pooled_only = encoder.encode(frames, grid=0)  # its own key is absent: the grid-2 items hold the pooled features
+    assert (cache.hits, cache.misses) == (6, 3) and len(list(tmp_path.rglob("*.safetensors"))) == 3
+    np.testing.assert_array_equal(pooled_only.pooled, first.pooled)
+    encoder.encode(frames, grid=3)  # other cells, other keys
     assert cache.misses == 6
 
 

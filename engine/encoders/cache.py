@@ -74,9 +74,13 @@ class FeatureCache:
     def path(self, key: str) -> Path:
         return self.root / key[:2] / f"{key}.safetensors"
 
-    def load(self, key: str, required: Collection[str] = ()) -> Item | None:
-        """The item stored under `key`, or None (a miss) if absent, unreadable or lacking `required`."""
+    def load(self, key: str, required: Collection[str] = (), alternates: Sequence[str] = ()) -> Item | None:
+        """The item stored under `key`, or None (a miss) if absent, unreadable or lacking `required`.
+        alternates: other keys whose items hold the same `required` fields (an image's pooled
+        features are stored with each grid's cells), read when `key`'s file is absent."""
         path = self.path(key)
+        if not path.is_file():
+            path = next((p for p in map(self.path, alternates) if p.is_file()), path)
         if not path.is_file():
             self.misses += 1
             return None
@@ -117,15 +121,18 @@ def cached_map(
     keys: Sequence[str],
     compute: Callable[[list[int]], list[Item]],
     required: Collection[str] = (),
+    alternates: Sequence[Sequence[str]] = (),
 ) -> list[Item]:
     """Items for `keys` in order: cached ones loaded, the rest computed in one call and stored.
 
-    compute(indices) returns one item per index into `keys`. Without a cache every
-    item is computed.
+    compute(indices) returns one item per index into `keys`. alternates (optional, one
+    sequence per key): keys whose items may stand in for it (FeatureCache.load). Without a
+    cache every item is computed.
     """
     if cache is None:
         return compute(list(range(len(keys))))
-    items: list[Item | None] = [cache.load(key, required) for key in keys]
+    others = alternates or [()] * len(keys)
+    items: list[Item | None] = [cache.load(key, required, alt) for key, alt in zip(keys, others, strict=True)]
     missing = [i for i, item in enumerate(items) if item is None]
     if missing:
         for i, item in zip(missing, compute(missing), strict=True):

@@ -236,9 +236,13 @@ class ImageEncoder:
         frames = _check_frames(frames)
         _check_grid(grid)
         options = {"version": ENCODER_VERSION, "input_size": INPUT_SIZE, "grid": grid}
-        keys = [content_key(self.name, options, _frame_bytes(frame)) for frame in frames]
+        payloads = [_frame_bytes(frame) for frame in frames]
+        keys = [content_key(self.name, options, payload) for payload in payloads]
         required = ("pooled", "grid") if grid else ("pooled",)
-        items = cached_map(self.cache, keys, lambda idx: self._compute(frames[idx], grid), required)
+        # pooled features only: an item encoded with any grid holds them too
+        alternates = [] if grid else [[content_key(self.name, {**options, "grid": g}, payload) for g in range(1, FEATURE_MAP_SIZE + 1)]
+                                      for payload in payloads]
+        items = cached_map(self.cache, keys, lambda idx: self._compute(frames[idx], grid), required, alternates)
         pooled = stack_field(items, "pooled", (FEATURE_DIM,))  # (N, 1280)
         if not grid:
             return ImageFeatures(pooled=pooled)

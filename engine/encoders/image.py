@@ -239,9 +239,10 @@ class ImageEncoder:
         payloads = [_frame_bytes(frame) for frame in frames]
         keys = [content_key(self.name, options, payload) for payload in payloads]
         required = ("pooled", "grid") if grid else ("pooled",)
-        # pooled features only: an item encoded with any grid holds them too
-        alternates = [] if grid else [[content_key(self.name, {**options, "grid": g}, payload) for g in range(1, FEATURE_MAP_SIZE + 1)]
-                                      for payload in payloads]
+        alternates = []  # pooled features only: an item encoded with any grid holds them too
+        if not grid and self.cache is not None:
+            other_grids = [{**options, "grid": g} for g in range(1, FEATURE_MAP_SIZE + 1)]
+            alternates = [[content_key(self.name, o, payload) for o in other_grids] for payload in payloads]
         items = cached_map(self.cache, keys, lambda idx: self._compute(frames[idx], grid), required, alternates)
         pooled = stack_field(items, "pooled", (FEATURE_DIM,))  # (N, 1280)
         if not grid:

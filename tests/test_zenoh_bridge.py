@@ -119,11 +119,13 @@ CLIENT = textwrap.dedent('''
             for k in seen]
     time.sleep(1.0)
     info = [json.loads(r.ok.payload.to_bytes()) for r in z.get("egoprimo/g1/info") if r.ok is not None]
-    z.put("egoprimo/g1/prompt", json.dumps({"text": "raise both hands", "id": 42}))
+    block = zenoh.CongestionControl.BLOCK  # put's default drops under load (the 1 MB payload, say): send every one
+    z.put("egoprimo/g1/prompt", json.dumps({"text": "raise both hands", "id": 42}), congestion_control=block)
     for payload in (b"\\xff\\xfe", b"{nope", b'{"cmd": 3}', b"x" * (1024 * 1024)):
-        z.put("egoprimo/g1/prompt", payload)
-    z.put("egoprimo/g1/cmd", json.dumps({"cmd": "/fly", "id": "c1"}))
-    z.put("egoprimo/g1/ego/pose", json.dumps({"position_m": [0, 0, 1.5], "quat_wxyz": [1, 0, 0, 0]}))
+        z.put("egoprimo/g1/prompt", payload, congestion_control=block)
+    z.put("egoprimo/g1/cmd", json.dumps({"cmd": "/fly", "id": "c1"}), congestion_control=block)
+    z.put("egoprimo/g1/ego/pose", json.dumps({"position_m": [0, 0, 1.5], "quat_wxyz": [1, 0, 0, 0]}),
+          congestion_control=block)
     deadline = time.time() + 20
     while time.time() < deadline and not any(m["prompt"] == "raise both hands" for m in seen["motion"]):
         time.sleep(0.05)

@@ -17,6 +17,7 @@ Conventions
 from __future__ import annotations
 
 import functools
+import math
 from typing import Callable, TypeVar
 
 import numpy as np
@@ -84,6 +85,11 @@ def quat_wxyz_to_matrix(quat_wxyz: Array) -> Array:
     Written for numpy and torch alike (no conversion): the controller calls it every tick."""
     xp = torch if isinstance(quat_wxyz, torch.Tensor) else np
     out_dtype = None
+    if xp is np and np.shape(quat_wxyz) == (4,):  # one quaternion (the controller's tick): in Python floats
+        matrix = _one_quat_wxyz_to_matrix(*(float(v) for v in np.asarray(quat_wxyz).ravel()))
+        if matrix is not None:
+            dtype = np.asarray(quat_wxyz).dtype
+            return np.array(matrix, dtype if np.issubdtype(dtype, np.floating) else np.float64)
     if xp is np:  # computed in float64, returned in the input's float dtype (float64 for ints), as the others
         quat_wxyz = np.asarray(quat_wxyz)
         out_dtype = quat_wxyz.dtype if np.issubdtype(quat_wxyz.dtype, np.floating) else np.float64
@@ -97,6 +103,18 @@ def quat_wxyz_to_matrix(quat_wxyz: Array) -> Array:
     ]
     matrix = xp.stack(rows, -1).reshape(tuple(q.shape[:-1]) + (3, 3))
     return matrix if out_dtype is None else matrix.astype(out_dtype, copy=False)
+
+
+def _one_quat_wxyz_to_matrix(w: float, x: float, y: float, z: float) -> list[list[float]] | None:
+    """quat_wxyz_to_matrix of one quaternion as nested lists (None for a zero or non-finite
+    one: the array path gives its NaNs)."""
+    norm_sq = w * w + x * x + y * y + z * z
+    if not (0.0 < norm_sq < math.inf):
+        return None
+    s = 2.0 / norm_sq  # normalising q and the 2 of the formula in one
+    return [[1 - s * (y * y + z * z), s * (x * y - w * z), s * (x * z + w * y)],
+            [s * (x * y + w * z), 1 - s * (x * x + z * z), s * (y * z - w * x)],
+            [s * (x * z - w * y), s * (y * z + w * x), 1 - s * (x * x + y * y)]]
 
 
 @_numpy_or_torch

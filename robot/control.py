@@ -187,8 +187,10 @@ class StepTargets:
 
 def trunk_tilt_deg(base_quat_wxyz: np.ndarray) -> float:
     """Angle (deg) between the pelvis z axis and the world z axis."""
-    R_world_pelvis = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(base_quat_wxyz, float)))
-    return float(np.degrees(np.arccos(np.clip(R_world_pelvis[2, 2], -1.0, 1.0))))
+    w, x, y, z = (float(v) for v in base_quat_wxyz)
+    norm_sq = w * w + x * x + y * y + z * z
+    cos_tilt = 1.0 - 2.0 * (x * x + y * y) / norm_sq if norm_sq > 0 else math.nan  # R_world_pelvis[2, 2]
+    return math.degrees(math.acos(min(max(cos_tilt, -1.0), 1.0))) if math.isfinite(cos_tilt) else math.nan
 
 
 @dataclass(frozen=True)
@@ -661,14 +663,13 @@ class WholeBodyController:
         """(K, 2) CCW hull of the active soles' CoP rectangles, shrunk by margin_m."""
         c = self.config
         half = np.array([c.sole_length_m / 2 - margin_m, c.sole_width_m / 2 - margin_m])
+        corners_sole = np.array(CORNER_SIGNS, float) * half  # (4, 2) in the sole's plane
         corners = []
         for side, frame in zip(SIDES, SOLE_FRAMES):
-            if not self.tasks.contacts[side].active:
-                continue
-            T = self.robot.get_T_world_frame(frame)
-            for sx, sy in CORNER_SIGNS:
-                corners.append((T[:3, :3] @ np.array([sx * half[0], sy * half[1], 0.0]) + T[:3, 3])[:2])
-        return convex_hull_ccw(np.array(corners))
+            if self.tasks.contacts[side].active:
+                T = self.robot.get_T_world_frame(frame)
+                corners.append(corners_sole @ T[:2, :2].T + T[:2, 3])  # (4, 2) world xy
+        return convex_hull_ccw(np.concatenate(corners))
 
     def _solve(self) -> np.ndarray | None:
         try:
@@ -729,7 +730,8 @@ class WholeBodyController:
         return tau if np.all(np.isfinite(tau)) else self._last_tau
 
     def _finish(self, tau: np.ndarray) -> np.ndarray:
-        tau = np.clip(np.nan_to_num(np.asarray(tau, float), nan=0.0), -self.torque_limits_nm, self.torque_limits_nm)
+        tau = np.clip(np.asarray(tau, float), -self.torque_limits_nm, self.torque_limits_nm)  # +-inf: the limit
+        tau[np.isnan(tau)] = 0.0
         self._last_tau = tau
         return tau.copy()
 

@@ -143,6 +143,15 @@ def test_fall_detection_fires_on_a_large_push(sim, controller):
     assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= controller.torque_limits_nm)
 
 
+def test_trunk_tilt_is_the_pelvis_z_axis_from_vertical():
+    for angle_deg, axis in ((0.0, (1, 0, 0)), (30.0, (1, 0, 0)), (75.0, (0.6, 0.8, 0)), (120.0, (0, 1, 0))):
+        half = np.radians(angle_deg) / 2
+        q = np.concatenate([[np.cos(half)], np.sin(half) * np.asarray(axis, float)])
+        assert trunk_tilt_deg(2.5 * q) == pytest.approx(angle_deg, abs=1e-6)  # any norm
+    assert trunk_tilt_deg(np.array([np.cos(0.4), 0.0, 0.0, np.sin(0.4)])) == pytest.approx(0.0, abs=1e-6)  # yaw only
+    assert np.isnan(trunk_tilt_deg(np.zeros(4)))
+
+
 def test_fall_detector_thresholds(sim):
     sim.reset()
     assert FallDetector().check(sim.observe()) is None

@@ -79,6 +79,19 @@ def test_numpy_dtype_is_kept_and_torch_is_torch(rng):
     assert isinstance(out, torch.Tensor) and out.dtype == torch.float32
 
 
+def test_one_quaternion_takes_the_same_path_as_a_batch(rng):
+    # the controller converts one quaternion a tick through a Python-float path
+    quats = rng.normal(size=(20, 4)) * 3.0  # not normalised
+    batched = rot.quat_wxyz_to_matrix(quats)
+    for q, R in zip(quats, batched):
+        np.testing.assert_allclose(rot.quat_wxyz_to_matrix(q), R, atol=1e-12)
+    assert rot.quat_wxyz_to_matrix(quats[0].astype(np.float32)).dtype == np.float32
+    assert rot.quat_wxyz_to_matrix(np.array([1, 0, 0, 0])).dtype == np.float64
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(rot.quat_wxyz_to_matrix(np.zeros(4))).all()
+        assert np.isnan(rot.quat_wxyz_to_matrix(np.array([np.nan, 0.0, 0.0, 1.0]))).any()
+
+
 def test_gradients_are_finite_at_zero_and_match_finite_differences(rng):
     zero = torch.zeros(2, 3, dtype=torch.float64, requires_grad=True)
     rot.matrix_to_rot6d(rot.axis_angle_to_matrix(zero)).sum().backward()

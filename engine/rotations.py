@@ -86,10 +86,10 @@ def quat_wxyz_to_matrix(quat_wxyz: Array) -> Array:
     xp = torch if isinstance(quat_wxyz, torch.Tensor) else np
     out_dtype = None
     if xp is np and np.shape(quat_wxyz) == (4,):  # one quaternion (the controller's tick): in Python floats
-        matrix = _one_quat_wxyz_to_matrix(*(float(v) for v in np.asarray(quat_wxyz).ravel()))
+        q = np.asarray(quat_wxyz)
+        matrix = _one_quat_wxyz_to_matrix(*map(float, q))
         if matrix is not None:
-            dtype = np.asarray(quat_wxyz).dtype
-            return np.array(matrix, dtype if np.issubdtype(dtype, np.floating) else np.float64)
+            return np.array(matrix, q.dtype if np.issubdtype(q.dtype, np.floating) else np.float64)
     if xp is np:  # computed in float64, returned in the input's float dtype (float64 for ints), as the others
         quat_wxyz = np.asarray(quat_wxyz)
         out_dtype = quat_wxyz.dtype if np.issubdtype(quat_wxyz.dtype, np.floating) else np.float64

@@ -187,10 +187,8 @@ class StepTargets:
 
 def trunk_tilt_deg(base_quat_wxyz: np.ndarray) -> float:
     """Angle (deg) between the pelvis z axis and the world z axis."""
-    w, x, y, z = (float(v) for v in base_quat_wxyz)
-    norm_sq = w * w + x * x + y * y + z * z
-    cos_tilt = 1.0 - 2.0 * (x * x + y * y) / norm_sq if norm_sq > 0 else math.nan  # R_world_pelvis[2, 2]
-    return math.degrees(math.acos(min(max(cos_tilt, -1.0), 1.0))) if math.isfinite(cos_tilt) else math.nan
+    R_world_pelvis = rot.quat_wxyz_to_matrix(np.asarray(base_quat_wxyz, float))
+    return math.degrees(math.acos(min(max(float(R_world_pelvis[2, 2]), -1.0), 1.0)))
 
 
 @dataclass(frozen=True)

@@ -195,7 +195,12 @@ def test_frames_and_head_poses_over_zenoh_are_the_egocentric_source(tmp_path):
         assert len(errors) == 1 and "did not decode" in errors[0]["error"], errors
         assert session.pushed_frames == 20 and session.pushed_poses == 20
         t_now = session.clock_s
-        times, features = session.engine.ego.frames_between(t_now - 6.0, t_now + 1.0)
+        deadline = time.monotonic() + 10.0  # the encoder runs on its own thread: a loaded machine leaves frames queued
+        while True:
+            times, features = session.engine.ego.frames_between(t_now - 6.0, t_now + 1.0)
+            if len(times) >= 18 or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
         assert len(times) >= 18 and features.shape[1] == 1280  # encoded (a frame still queued may be missing)
         assert session.latest_ego[1].shape == (128, 128, 3)  # centre-cropped and resized
         assert "20 frames and 20 head poses" in session.handle("/source").text

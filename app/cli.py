@@ -178,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="give each ego frame G x G spatial image tokens beside its pooled one (where the ball is "
                             "in the view); default: the preset's (0 for small). With --init from a model without "
                             "them, the new tokens start as copies of the frame token. Not for uniegomotion")
+    train.add_argument("--ego-windows-only", action="store_true",
+                       help="draw only the windows that have ego frames (the data-recipe ablation: ego-only data "
+                            "instead of the whole mixture; uniegomotion always does)")
     train.add_argument("--ckpt-every", type=int, default=1000, help="checkpoint every N steps (default 1000)")
     train.add_argument("--log-every", type=int, default=10, help="log the loss every N steps (default 10)")
 
@@ -209,9 +212,11 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     ev.add_argument("--checkpoint", type=Path,
                     help="our checkpoint, named EgoPriMo in the tables (default: the shipped one)")
-    ev.add_argument("--compare", action="append", default=[], metavar="NAME=CKPT",
+    ev.add_argument("--compare", action="append", default=[], metavar="NAME=CKPT[@STEPS]",
                     help="another checkpoint to evaluate under NAME (repeatable): baselines and ablations, e.g. "
-                         "UniEgoMotion=runs/uem/checkpoint; a DDPM model samples with its DDPM sampler")
+                         "UniEgoMotion=runs/uem/checkpoint; a DDPM model samples with its DDPM sampler. @STEPS "
+                         "samples this one with STEPS steps instead of --steps, e.g. "
+                         "'UniEgoMotion 1000=runs/uem/checkpoint@1000' (its whole DDPM chain)")
     ev.add_argument("--data", type=Path, required=True, help="dataset folder with a manifest.json")
     ev.add_argument("--split", default="test", help="split to evaluate on (default test, the held-out family)")
     ev.add_argument("--tasks", default="recon,gen,forecast", help="comma-separated tasks (default all three)")
@@ -374,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
             return train_command(args.data, args.preset, args.out, args.steps, args.resume, args.init, args.device,
                                  args.threads, args.batch_size, args.lr, args.seed, args.ckpt_every, args.log_every,
                                  args.lr_schedule, args.model, mirror=not args.no_mirror,
-                                 frame_difference_weight=args.frame_difference_weight, image_grid=args.image_grid)
+                                 frame_difference_weight=args.frame_difference_weight, image_grid=args.image_grid,
+                                 ego_windows_only=args.ego_windows_only)
         if name == "train-evaluator":
             from app.train_evaluator_command import train_evaluator_command
 

@@ -130,7 +130,7 @@ def write_report(result: EvaluationResult, out: Path, command: str, ours: str = 
         "# EgoPriMo evaluation", "",
         f"- command: `{command}`",
         *[f"- method **{m.name}**: `{m.checkpoint}` (step {m.step}; {m.architecture}, {m.objective}, sampler "
-          f"{m.sampler}; trained on {m.data})" for m in result.methods],
+          f"{m.sampler}, {m.steps} steps; trained on {m.data})" for m in result.methods],
         (f"- data: `{result.data_dir}`, split `{cfg.split}`, {len(result.clips)} clips"
         f"{' (--quick)' if cfg.quick else ''}; seeds {cfg.seeds}; sampling steps {cfg.effective_steps}"),
         f"- evaluator (M-FID, SemSim, R-precision, diversity): {result.evaluator}",

@@ -156,18 +156,30 @@ class Method:
 
     name: str
     checkpoint: Path
+    steps: int | None = None  # sampling steps for this method alone; None: the EvalConfig's
 
 
 def parse_method(spec: str) -> Method:
-    """`NAME=CKPT` (a --compare entry) -> Method; the folder must exist."""
+    """`NAME=CKPT` or `NAME=CKPT@STEPS` (a --compare entry) -> Method; the folder must exist.
+    STEPS samples this method alone with that many steps (e.g. a DDPM's whole 1000-step chain)."""
     name, sep, path = spec.partition("=")
     if not sep or not name.strip() or not path.strip():
-        raise EvaluationError(f"--compare {spec!r}: expected NAME=CHECKPOINT, e.g. UniEgoMotion=runs/uem/checkpoint")
-    checkpoint = Path(path.strip())
+        raise EvaluationError(f"--compare {spec!r}: expected NAME=CHECKPOINT[@STEPS], e.g. "
+                              f"UniEgoMotion=runs/uem/checkpoint or 'UniEgoMotion 1000=runs/uem/checkpoint@1000'")
+    path, at, steps_text = path.strip().rpartition("@") if "@" in path else ("", "", path.strip())
+    steps = None
+    if at:
+        if not steps_text.isdigit() or int(steps_text) < 1:
+            raise EvaluationError(f"--compare {spec!r}: the steps after '@' must be an integer >= 1, "
+                                  f"got {steps_text!r}")
+        steps = int(steps_text)
+    else:
+        path = steps_text
+    checkpoint = Path(path)
     if not checkpoint.is_dir():
         raise EvaluationError(f"--compare {spec!r}: no checkpoint folder {checkpoint} (pass a folder written by "
                               f"`egoprimo train`)")
-    return Method(name.strip(), checkpoint)
+    return Method(name.strip(), checkpoint, steps)
 
 
 def parse_tasks(text: str | Sequence[str]) -> tuple[str, ...]:
@@ -212,7 +224,12 @@ class EvalConfig:
 
     @property
     def effective_steps(self) -> int:
-        return min(self.steps, QUICK_STEPS) if self.quick else self.steps
+        return self.steps_for(None)
+
+    def steps_for(self, method_steps: int | None) -> int:
+        """Sampling steps of a method (its own, else --steps), capped at QUICK_STEPS in quick mode."""
+        steps = method_steps or self.steps
+        return min(steps, QUICK_STEPS) if self.quick else steps
 
     @property
     def effective_samples(self) -> int | None:
@@ -444,16 +461,24 @@ class MethodInfo:
     sampler: str
     data: str
     t_max: int
+    steps: int  # sampling steps used
 
 
-def describe(name: str, loaded: LoadedCheckpoint) -> MethodInfo:
+def describe(name: str, loaded: LoadedCheckpoint, steps: int) -> MethodInfo:
+    """The header line and table 3's columns of a method. data: the mixture it was trained on,
+    with "ego windows only" when its training drew only windows with ego frames."""
     cls = type(loaded.model).__name__
     objective = getattr(type(loaded.model), "objective", "flow_matching")
     sources = loaded.train_config.get("data") or []
     data = ", ".join(f"{Path(str(s.get('path', s))).name}:{s.get('weight', 1):g}" if isinstance(s, dict) else str(s)
                      for s in sources) or "unknown"
+    ego_only = loaded.train_config.get("ego_windows_only")
+    if ego_only is None:  # the model class's rule, as engine.train.TrainConfig.draws_ego_windows_only
+        ego_only = bool(getattr(type(loaded.model), "ego_windows_only", False))
+    if ego_only:
+        data += " (ego windows only)"
     return MethodInfo(name, str(loaded.path), int(loaded.step), cls, ARCHITECTURES.get(cls, cls), objective,
-                      DEFAULT_SAMPLER.get(objective, "euler"), data, int(loaded.model_config.t_max))
+                      DEFAULT_SAMPLER.get(objective, "euler"), data, int(loaded.model_config.t_max), steps)
 
 
 def measure(task: str, clip: EvalClip, pred: Clip | None, t_max: int) -> tuple[int, int, dict, np.ndarray | None]:
@@ -640,7 +665,7 @@ def evaluate(methods: Sequence[Method], data_dir: str | Path, config: EvalConfig
         if not Path(m.checkpoint).is_dir():
             raise EvaluationError(f"{m.name}: no checkpoint folder {m.checkpoint}")
     loaded = {m.name: load_checkpoint(m.checkpoint, device=device) for m in methods}
-    infos = [describe(m.name, loaded[m.name]) for m in methods]
+    infos = [describe(m.name, loaded[m.name], config.steps_for(m.steps)) for m in methods]
     if evaluator is not None:
         evaluator_text = str(getattr(evaluator, "path", None) or "<in memory>")
     else:
@@ -662,7 +687,7 @@ def evaluate(methods: Sequence[Method], data_dir: str | Path, config: EvalConfig
         bar.set_postfix_str(f"{method.name} {task} {clip.name}")
         try:
             pred = generate_motion(ckpt, clip.prompt, clip.for_grid(ckpt.model_config.image_grid), task=task,
-                                   steps=config.effective_steps, seed=seed,
+                                   steps=config.steps_for(method.steps), seed=seed,
                                    duration_s=n / MOTION_FPS, text_encoder=text_encoder)
         except GenerateError as exc:
             skipped.append({"method": method.name, "task": task, "clip": clip.name, "seed": seed, "reason": str(exc)})

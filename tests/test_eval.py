@@ -15,6 +15,7 @@ from engine.evaluation import (
     GROUND_TRUTH,
     EvalConfig,
     EvaluationError,
+    Method,
     bootstrap_ci,
     fast_m_fid,
     find_contacts,
@@ -100,7 +101,7 @@ def checkpoints(dataset, tmp_path_factory):
     out = {}
     for name, cls, steps in (("triple", "TripleStreamDiT", 3), ("single", "SingleStreamConcatDiT", 2)):
         cfg = TrainConfig(data=(DataSource(str(dataset)),), preset="tiny", model_class=cls, model=TINY, steps=steps,
-                          batch_size=2, lr=1e-3, log_every=1, ckpt_every=1000,
+                          batch_size=2, lr=1e-3, log_every=1, ckpt_every=1000, ego_windows_only=name == "single",
                           cache_dir=str(tmp_path_factory.getbasetemp() / "cache"))
         out[name] = train(cfg, tmp_path_factory.mktemp(f"run_{name}"), progress=False).checkpoint
     return out
@@ -126,7 +127,7 @@ def report(dataset, checkpoints, evaluator_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
     argv = ["eval", "--checkpoint", str(checkpoints["triple"]), "--data", str(dataset), "--tasks",
             "recon,gen,forecast", "--out", str(out), "--quick", "--steps", "2", "--evaluator", str(evaluator_dir),
-            "--compare", f"single-stream concat={checkpoints['single']}", "--threads", "1"]
+            "--compare", f"single-stream concat={checkpoints['single']}@3", "--threads", "1"]
     assert main(argv) == 0
     return out
 
@@ -139,6 +140,8 @@ def test_eval_quick_writes_the_report_with_the_three_tables(report):
     assert "| Dataset | Method | MPJPE↓ | PA-MPJPE↓ | Air↓ | M-FID↓ | SemSim↑ | Slide↓ |" in text
     assert "| Task | Method | MPJPE↓" in text and "| Method | Architecture | Data / Recipe | MPJPE↓" in text
     assert "EgoPriMo" in text and "single-stream concat" in text and "Single-stream concat" in text
+    assert "(ego windows only)" in text  # the data recipe the single-stream one was trained on (table 3)
+    assert "sampler euler, 3 steps" in text and "sampler euler, 2 steps" in text  # @3 beside --steps 2
     assert "not comparable" in text and "*1.040*" in text  # the paper's numbers, labelled
     assert "after the first 2 s" in text and "egoprimo eval" in text
     assert "reach_table" in text  # the per-skill table names the synthetic skills
@@ -153,6 +156,7 @@ def test_eval_results_json_holds_finite_numbers(report):
     results = json.loads((report / "results.json").read_text())
     assert [m["name"] for m in results["methods"]] == ["single-stream concat", "EgoPriMo"]
     assert results["config"]["steps_used"] == 2 and results["config"]["split"] == "test"
+    assert [m["steps"] for m in results["methods"]] == [3, 2]
     numbers = []
     for tasks in results["summaries"].values():
         for task, table in tasks.items():
@@ -181,6 +185,11 @@ def test_bad_arguments_raise_typed_errors_with_their_messages(tmp_path, dataset)
         parse_method("UniEgoMotion")
     with pytest.raises(EvaluationError, match="no checkpoint folder"):
         parse_method(f"UniEgoMotion={tmp_path / 'nope'}")
+    with pytest.raises(EvaluationError, match="the steps after '@'"):
+        parse_method(f"UniEgoMotion={tmp_path}@many")
+    assert parse_method(f"UEM 1000={tmp_path}@1000") == Method("UEM 1000", tmp_path, 1000)
+    assert parse_method(f"UEM={tmp_path}").steps is None
+    assert EvalConfig(steps=50).steps_for(1000) == 1000 and EvalConfig(steps=50, quick=True).steps_for(1000) == 10
     with pytest.raises(EvaluationError, match="unknown task 'dance'"):
         parse_tasks("gen,dance")
     with pytest.raises(EvaluationError, match="--split"):

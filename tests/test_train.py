@@ -172,11 +172,12 @@ def test_cli_train_writes_checkpoint_log_and_plot(tmp_path, dataset, monkeypatch
     monkeypatch.setenv("EGOPRIMO_CACHE", str(tmp_path / "cache"))
     run = tmp_path / "run"
     assert main(["train", "--data", f"{dataset}:70", "--preset", "tiny", "--steps", "20", "--batch-size", "4",
-                 "--out", str(run), "--threads", "2"]) == 0
+                 "--out", str(run), "--threads", "2", "--ego-windows-only"]) == 0
     out = capsys.readouterr().out
     for path in (run / "checkpoint", run / "loss.csv", run / "loss.png"):
         assert path.exists() and str(path) in out
-    assert load_checkpoint(run / "checkpoint").step == 20
+    loaded = load_checkpoint(run / "checkpoint")
+    assert loaded.step == 20 and loaded.train_config["ego_windows_only"] is True  # the data-recipe ablation's flag
 
 
 @pytest.mark.slow

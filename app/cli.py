@@ -156,8 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="triple (default, the Triple-stream DiT), single_concat (the ablation) or uniegomotion "
                             "(the DDPM baseline, trained on the windows with ego frames only)")
     train.add_argument("--preset", choices=("tiny", "small", "paper"), default="small",
-                       help="model size (default small, the CPU one; uniegomotion's small matches the DiT's 10.1M "
-                            "parameters)")
+                       help="model size (default small, the CPU one, 10.2 M parameters; single_concat's small is 9 "
+                            "single-stream blocks and uniegomotion's 12 decoder blocks, 10.0 and 10.1 M: the same "
+                            "parameter budget)")
     train.add_argument("--out", type=Path, required=True, help="run folder (checkpoints, logs)")
     train.add_argument("--steps", type=int, help="optimizer steps")
     train.add_argument("--resume", action="store_true", help="continue from the run folder's last checkpoint")

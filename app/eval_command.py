@@ -129,8 +129,9 @@ def write_report(result: EvaluationResult, out: Path, command: str, ours: str = 
     lines = [
         "# EgoPriMo evaluation", "",
         f"- command: `{command}`",
-        *[f"- method **{m.name}**: `{m.checkpoint}` (step {m.step}; {m.architecture}, {m.objective}, sampler "
-          f"{m.sampler}, {m.steps} steps; trained on {m.data})" for m in result.methods],
+        *[f"- method **{m.name}**: `{m.checkpoint}` (step {m.step}; {m.architecture}, {m.parameters / 1e6:.1f} M "
+          f"parameters, {m.objective}, sampler {m.sampler}, {m.steps} steps; trained on {m.data})"
+          for m in result.methods],
         (f"- data: `{result.data_dir}`, split `{cfg.split}`, {len(result.clips)} clips"
         f"{' (--quick)' if cfg.quick else ''}; seeds {cfg.seeds}; sampling steps {cfg.effective_steps}"),
         f"- evaluator (M-FID, SemSim, R-precision, diversity): {result.evaluator}",

@@ -462,6 +462,7 @@ class MethodInfo:
     data: str
     t_max: int
     steps: int  # sampling steps used
+    parameters: int  # the network's, for the equal-budget comparison (within 20 %)
 
 
 def describe(name: str, loaded: LoadedCheckpoint, steps: int) -> MethodInfo:
@@ -478,7 +479,8 @@ def describe(name: str, loaded: LoadedCheckpoint, steps: int) -> MethodInfo:
     if ego_only:
         data += " (ego windows only)"
     return MethodInfo(name, str(loaded.path), int(loaded.step), cls, ARCHITECTURES.get(cls, cls), objective,
-                      DEFAULT_SAMPLER.get(objective, "euler"), data, int(loaded.model_config.t_max), steps)
+                      DEFAULT_SAMPLER.get(objective, "euler"), data, int(loaded.model_config.t_max), steps,
+                      sum(p.numel() for p in loaded.model.parameters()))
 
 
 def measure(task: str, clip: EvalClip, pred: Clip | None, t_max: int) -> tuple[int, int, dict, np.ndarray | None]:

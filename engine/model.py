@@ -169,6 +169,16 @@ PRESETS: dict[str, ModelConfig] = {
                          text_word_tokens=True, image_standardize=True),
 }
 
+# The single-stream ablation at the Triple-stream DiT's parameter count, as an equal-budget
+# comparison asks: the same width and embedders, every block single-stream and more of them
+# (a triple block holds three streams' weights, so the same depth would have half the
+# parameters: 5.1 M against 10.2 M at small).
+SINGLE_CONCAT_PRESETS: dict[str, ModelConfig] = {
+    "tiny": PRESETS["tiny"],  # tests: the same depth
+    "small": dataclass_replace(PRESETS["small"], n_triple_blocks=0, n_single_blocks=9),  # 10.0 M (DiT 10.2 M)
+    "paper": dataclass_replace(PRESETS["paper"], n_triple_blocks=0, n_single_blocks=74),  # 1171 M (DiT 1165 M)
+}
+
 
 # ----------------------------------------------------------------------------- conditions
 
@@ -663,11 +673,12 @@ class TripleStreamDiT(nn.Module):
 
 class SingleStreamConcatDiT(nn.Module):
     """The ablation: the same embedders, every token concatenated from the input and
-    processed by n_triple_blocks + n_single_blocks single-stream blocks (the same depth)."""
+    processed by n_triple_blocks + n_single_blocks single-stream blocks (its presets,
+    SINGLE_CONCAT_PRESETS, give it the DiT's parameter count)."""
 
     objective = "flow_matching"
     config_class = ModelConfig
-    presets = PRESETS
+    presets = SINGLE_CONCAT_PRESETS
     ego_windows_only = False
 
     def __init__(self, config: ModelConfig):

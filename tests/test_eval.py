@@ -142,6 +142,7 @@ def test_eval_quick_writes_the_report_with_the_three_tables(report):
     assert "EgoPriMo" in text and "single-stream concat" in text and "Single-stream concat" in text
     assert "(ego windows only)" in text  # the data recipe the single-stream one was trained on (table 3)
     assert "sampler euler, 3 steps" in text and "sampler euler, 2 steps" in text  # @3 beside --steps 2
+    assert " M parameters, flow_matching" in text
     assert "not comparable" in text and "*1.040*" in text  # the paper's numbers, labelled
     assert "after the first 2 s" in text and "egoprimo eval" in text
     assert "reach_table" in text  # the per-skill table names the synthetic skills
@@ -157,6 +158,7 @@ def test_eval_results_json_holds_finite_numbers(report):
     assert [m["name"] for m in results["methods"]] == ["single-stream concat", "EgoPriMo"]
     assert results["config"]["steps_used"] == 2 and results["config"]["split"] == "test"
     assert [m["steps"] for m in results["methods"]] == [3, 2]
+    assert all(m["parameters"] > 1000 for m in results["methods"])
     numbers = []
     for tasks in results["summaries"].values():
         for task, table in tasks.items():

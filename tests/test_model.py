@@ -6,7 +6,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from engine.model import (
-    PRESETS, Conditions, ConditionsError, ModelConfig, ModelConfigError, SingleStreamConcatDiT, TripleStreamBlock,
+    PRESETS, SINGLE_CONCAT_PRESETS, Conditions, ConditionsError, ModelConfig, ModelConfigError, SingleStreamConcatDiT, TripleStreamBlock,
     TripleStreamDiT, apply_rope, parameter_count, rope_angles,
 )
 
@@ -251,7 +251,11 @@ def test_parameter_counts():
     assert 8_000_000 <= counts["small"] <= 12_000_000  # 256 wide: at least the 205 motion features
     assert 0.9e9 <= counts["paper"] <= 1.3e9  # "near 1B" at 1024 wide, 16 + 16 blocks
     assert counts["tiny"] == sum(p.numel() for p in TripleStreamDiT(TINY).parameters())
-    assert parameter_count(TINY, SingleStreamConcatDiT) < counts["tiny"]
+    assert parameter_count(TINY, SingleStreamConcatDiT) < counts["tiny"]  # tiny: the same depth, for tests
+    for name in ("small", "paper"):  # the ablation's own presets: the DiT's count, for an equal budget
+        single = parameter_count(SINGLE_CONCAT_PRESETS[name], SingleStreamConcatDiT)
+        assert 0.95 < single / counts[name] < 1.05, (name, single, counts[name])
+        assert SingleStreamConcatDiT.presets[name] is SINGLE_CONCAT_PRESETS[name]
 
 
 def test_save_load_round_trip_gives_identical_outputs(tmp_path, setup):

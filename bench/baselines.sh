@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# The equal-budget comparison behind docs/report_baselines (the paper's tables 1-3 on the
+# synthetic world): four `small` models trained from scratch with the same budget on the same
+# clips, then one `egoprimo eval` of all of them beside the shipped checkpoint.
+#
+#   EgoPriMo                 Triple-stream DiT, the whole mixture (text-only windows too)
+#   Single-stream concat     the fusion ablation, the whole mixture
+#   EgoPriMo, ego-only data  the data-recipe ablation: only windows with ego frames
+#   UniEgoMotion             the DDPM baseline (engine/baselines/uniegomotion.py), ego windows
+#                            only as its paper retrains it; sampled with 50 respaced steps and
+#                            with its whole 1000-step chain
+#
+# Budget: 1000 optimizer steps of batch 16, AdamW lr 2e-4 cosine, 10.1-10.5 M parameters each.
+# Usage:  bench/baselines.sh [DATA_DIR] [RUNS_DIR] [REPORT_DIR]
+#         (defaults /work/data, /work/runs, docs/report_baselines). Missing datasets are
+#         synthesized first. Resumable: rerun it after an interruption; a run continues from
+#         its last checkpoint (every 100 steps) and finished runs are skipped. Two runs train
+#         side by side with one thread each (on 2 cores: ~2 h for UniEgoMotion, the slowest,
+#         ~1 h for the single-stream model, ~1.5 h for each DiT; logs in RUNS_DIR/budget_*.log).
+set -euo pipefail
+DATA=${1:-/work/data}
+RUNS=${2:-/work/runs}
+REPORT=${3:-docs/report_baselines}
+export OMP_NUM_THREADS=1
+mkdir -p "$DATA" "$RUNS"
+
+synth() {  # name, options
+  if [ ! -f "$DATA/$1/manifest.json" ]; then
+    echo "synthesizing $DATA/$1"
+    egoprimo data synth --out "$DATA/$1" $2
+  fi
+}
+synth synth500 "--clips 500 --seed 0 --workers 2"
+synth synth_kickwide300 "--clips 300 --seed 4 --skills kick_ball --stream-mix 0.5,0,0.5 --workers 2"
+synth synth_kick5 "--clips 400 --seed 5 --skills kick_ball --stream-mix 0.5,0,0.5 --workers 2"
+
+MIX="--data $DATA/synth500:0.8 --data $DATA/synth_kickwide300:0.1 --data $DATA/synth_kick5:0.1"
+BUDGET="--preset small --steps 1000 --batch-size 16 --lr 2e-4 --lr-schedule cosine --ckpt-every 100 --threads 1"
+
+run() {  # name, model, extra options
+  local out="$RUNS/budget_$1" resume=""
+  if [ -f "$out/done" ]; then echo "$out: trained"; return; fi
+  if [ -f "$out/checkpoint/training_state.pt" ]; then resume=--resume; fi
+  echo "training $out (log: $out.log)"
+  echo "start $(date -u)" >> "$out.time"
+  egoprimo train --model "$2" $MIX $BUDGET $3 --out "$out" $resume >> "$out.log" 2>&1
+  echo "end $(date -u)" >> "$out.time"
+  touch "$out/done"
+}
+(run uem uniegomotion "" && run egoonly triple "--frame-difference-weight 1.0 --ego-windows-only") &
+lane_a=$!
+(run single single_concat "--frame-difference-weight 1.0" && run triple triple "--frame-difference-weight 1.0") &
+lane_b=$!
+wait $lane_a
+wait $lane_b
+
+egoprimo eval --checkpoint "$RUNS/budget_triple/checkpoint" \
+  --compare "UniEgoMotion=$RUNS/budget_uem/checkpoint" \
+  --compare "UniEgoMotion, 1000 steps=$RUNS/budget_uem/checkpoint@1000" \
+  --compare "Single-stream concat=$RUNS/budget_single/checkpoint" \
+  --compare "EgoPriMo, ego-only data=$RUNS/budget_egoonly/checkpoint" \
+  --compare "EgoPriMo shipped (13400 steps)=assets/checkpoints/small" \
+  --data "$DATA/synth500" --out "$REPORT" --threads 2

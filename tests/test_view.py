@@ -69,7 +69,7 @@ def test_a_recorded_session_plays_and_scrubs_on_a_timeline(tmp_path, capsys):
     view = ReplayView(recording, port=_free_port())
     view.start()
     try:
-        with HeadlessBrowser() as browser:
+        with HeadlessBrowser(width=960, height=600) as browser:  # WebGL in software: fewer pixels, less CPU
             browser.open(view.url)
             browser.wait_for("document.body && document.body.innerText.includes('Time (s)')", timeout_s=120,
                              what="the timeline")
@@ -116,7 +116,7 @@ def live_view():
     session.start()
     view = BrowserView(session, port=_free_port())
     view.start()
-    browser = HeadlessBrowser()
+    browser = HeadlessBrowser(width=960, height=600)  # the page renders WebGL in software: fewer pixels, less CPU
     browser.start()
     try:
         browser.open(view.url)

@@ -12,15 +12,17 @@
 #
 # Budget: 1000 optimizer steps of batch 16, AdamW lr 2e-4 cosine, 10.1-10.5 M parameters each.
 # Usage:  bench/baselines.sh [DATA_DIR] [RUNS_DIR] [REPORT_DIR]
-#         (defaults /work/data, /work/runs, docs/report_baselines). Missing datasets are
+#         (defaults data, runs and docs/report_baselines in the repository). Missing datasets are
 #         synthesized first. Resumable: rerun it after an interruption; a run continues from
 #         its last checkpoint (every 100 steps) and finished runs are skipped. Two runs train
 #         side by side with one thread each (on 2 cores: ~2 h for UniEgoMotion, the slowest,
 #         ~1 h for the single-stream model, ~1.5 h for each DiT; logs in RUNS_DIR/budget_*.log).
 set -euo pipefail
-DATA=${1:-/work/data}
-RUNS=${2:-/work/runs}
-REPORT=${3:-docs/report_baselines}
+ROOT=$(cd "$(dirname "$0")/.." && pwd)
+DATA=$(realpath -m "${1:-$ROOT/data}")
+RUNS=$(realpath -m "${2:-$ROOT/runs}")
+REPORT=$(realpath -m "${3:-$ROOT/docs/report_baselines}")
+cd "$ROOT"
 export OMP_NUM_THREADS=1
 mkdir -p "$DATA" "$RUNS"
 

@@ -35,6 +35,7 @@ from engine.evaluation import (
     evaluate,
     parse_method,
     parse_tasks,
+    standings,
 )
 from engine.tasks import forecast_frames
 
@@ -83,7 +84,7 @@ def eval_command(checkpoint: Path | None, data: Path, tasks: str, out: Path, qui
 def cell(summary: Summary, key: str) -> str:
     if summary.mean is None:  # the header line says how to get an evaluator; results.json has the whole reason
         return "n/a (no evaluator)" if summary.missing.startswith("n/a (no evaluator") else summary.missing or "n/a"
-    digits = 2 if key == "slide" else 3
+    digits = METRIC[key].digits if key in METRIC else 3
     if summary.lo is None or summary.n < 2:
         return f"{summary.mean:.{digits}f}"
     return f"{summary.mean:.{digits}f} [{summary.lo:.{digits}f}, {summary.hi:.{digits}f}]"
@@ -103,7 +104,7 @@ def _sep(n: int) -> str:
 
 
 def _paper_row(first: list[str], values, keys) -> str:
-    digits = {k: 2 if k == "slide" else 3 for k in keys}
+    digits = {k: METRIC[k].digits if k in METRIC else 3 for k in keys}
     return _row([f"*{c}*" for c in first] + [f"*{v:.{digits[k]}f}*" for k, v in zip(keys, values)])
 
 
@@ -153,6 +154,7 @@ def write_report(result: EvaluationResult, out: Path, command: str, ours: str = 
     lines += _table1(result, data_name, cfg)
     lines += _table2(result, cfg)
     lines += _table3(result, cfg)
+    lines += _standings(result, main)
     lines += _per_skill(result, cfg)
     lines += ["## Plots", ""]
     for task, path in plots.items():
@@ -263,6 +265,30 @@ def _table3(result: EvaluationResult, cfg: EvalConfig) -> list[str]:
     lines += ["", "Rows: the flow-matching checkpoints (ours and its ablations; DDPM baselines are in tables 1-2). "
                   + PAPER_NOTE, ""]
     return lines
+
+
+def _standings(result: EvaluationResult, ours: str) -> list[str]:
+    """Per task and other method: how many metrics `ours` is ahead on, tied, behind, and which."""
+    others = [n for n in result.method_names if n != ours]
+    if not others:
+        return []
+    lines = [f"## {ours} against each other method", "",
+             (f"On the means of every metric above (tables 1-2 and the further metrics; tied: the same number as "
+              f"printed). Behind: {ours}'s number vs the other's, * where the two 95 % intervals overlap (the "
+              "difference may be the clips' noise)."), "",
+             _row(["Task", "Against", "Ahead", "Tied", "Behind on"]), _sep(5)]
+    found = standings(result, ours, tuple(dict.fromkeys(PAPER_COLUMNS + tuple(k for v in FURTHER.values() for k in v))))
+    for task in result.config.tasks:
+        for i, other in enumerate(others):
+            mine = [s for s in found if s.task == task and s.other == other]
+            behind = [s for s in mine if s.verdict == "behind"]
+            digits = {s.metric: METRIC[s.metric].digits for s in behind}
+            listed = ", ".join(f"{METRIC[s.metric].label} {s.ours:.{digits[s.metric]}f} vs {s.theirs:.{digits[s.metric]}f}"
+                               f"{'*' if s.overlap else ''}" for s in behind) or "nothing"
+            lines.append(_row([TASK_TITLES[task] if i == 0 else "", other,
+                               str(sum(s.verdict == "ahead" for s in mine)), str(sum(s.verdict == "tied" for s in mine)),
+                               listed]))
+    return lines + [""]
 
 
 def _per_skill(result: EvaluationResult, cfg: EvalConfig) -> list[str]:

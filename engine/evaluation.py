@@ -96,10 +96,20 @@ class MetricSpec:
     unit: str = ""
     per: str = "sample"  # or "set": recomputed on each bootstrap resample
     evaluator: bool = False  # needs the text-motion evaluator
+    digits: int = 3  # decimals the report prints (means that print alike are a tie)
 
     @property
     def arrow(self) -> str:
         return {"lower": "↓", "higher": "↑", "gt": "→gt"}[self.better]
+
+    def shortfall(self, value: float, gt: float | None) -> float | None:
+        """How far `value` is from the best: lower is better for every metric (None: a
+        "closest to the ground truth" metric without the ground truth's value)."""
+        if self.better == "lower":
+            return value
+        if self.better == "higher":
+            return -value
+        return None if gt is None else abs(value - gt)
 
 
 METRICS: tuple[MetricSpec, ...] = (
@@ -108,7 +118,7 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec("air_ratio", "Air", "lower"),
     MetricSpec("m_fid", "M-FID", "lower", per="set", evaluator=True),
     MetricSpec("sem_sim", "SemSim", "higher", evaluator=True),
-    MetricSpec("slide", "Slide", "lower", "mm/frame"),
+    MetricSpec("slide", "Slide", "lower", "mm/frame", digits=2),
     MetricSpec("penetration", "Penetration", "lower"),
     MetricSpec("r_precision_top1", "R-prec top-1", "higher", evaluator=True),
     MetricSpec("r_precision_top3", "R-prec top-3", "higher", evaluator=True),
@@ -576,6 +586,51 @@ def r_precision_hits(text_emb: np.ndarray, motion_emb: np.ndarray, k: int, batch
     hits = np.full(len(text), np.nan)
     hits[idx.reshape(-1)] = (rank < k).reshape(-1).astype(np.float64)
     return hits
+
+
+# ----------------------------------------------------------------------------- standings
+
+
+@dataclass(frozen=True)
+class Standing:
+    """One metric of one task: our method's mean against another method's."""
+
+    task: str
+    metric: str
+    other: str
+    ours: float
+    theirs: float
+    verdict: str  # "ahead", "tied" (the same number as the report prints it) or "behind"
+    overlap: bool | None  # whether the two 95 % intervals overlap (None: an interval is missing)
+
+
+def standings(result: EvaluationResult, ours: str, keys: Sequence[str]) -> list[Standing]:
+    """`ours` against every other method on each task's `keys` (metrics without a number on
+    either side are left out), so the report can say where it is not ahead."""
+    out = []
+    for task in result.config.tasks:
+        for key in keys:
+            spec = METRIC.get(key)
+            mine = result.summary(ours, task, key)
+            if spec is None or mine.mean is None:
+                continue
+            gt = result.summary(GROUND_TRUTH, task, key).mean
+            for other in result.method_names:
+                theirs = result.summary(other, task, key)
+                if other == ours or theirs.mean is None:
+                    continue
+                a, b = spec.shortfall(mine.mean, gt), spec.shortfall(theirs.mean, gt)
+                if a is None or b is None:
+                    continue
+                if f"{mine.mean:.{spec.digits}f}" == f"{theirs.mean:.{spec.digits}f}":
+                    verdict = "tied"
+                else:
+                    verdict = "ahead" if a < b else "behind"
+                overlap = None
+                if None not in (mine.lo, mine.hi, theirs.lo, theirs.hi) and mine.n > 1 and theirs.n > 1:
+                    overlap = not (mine.hi < theirs.lo or theirs.hi < mine.lo)
+                out.append(Standing(task, key, other, mine.mean, theirs.mean, verdict, overlap))
+    return out
 
 
 # ----------------------------------------------------------------------------- the run

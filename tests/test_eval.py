@@ -84,6 +84,30 @@ def test_contacts_of_the_synthetic_world_and_their_closest_approach_fallback(dat
             assert x.skill in [y.skill for y in c.contacts]  # the world's own contacts hold the same skills
 
 
+def test_standings_say_ahead_tied_and_behind_with_the_direction_of_each_metric():
+    from engine.evaluation import EvaluationResult, MethodInfo, Summary, standings
+
+    def info(name):
+        return MethodInfo(name, "", 0, "", "", "flow_matching", "euler", "", 240, 50, 1)
+
+    summaries = {
+        "ours": {"gen": {"mpjpe_m": Summary(0.10, 0.08, 0.12, 5), "sem_sim": Summary(0.70, 0.6, 0.8, 5),
+                         "diversity": Summary(1.0, 0.9, 1.1, 5), "air_ratio": Summary(0.0001, 0.0, 0.0002, 5),
+                         "m_fid": Summary(None, missing="n/a (no evaluator)")}},
+        "theirs": {"gen": {"mpjpe_m": Summary(0.20, 0.18, 0.22, 5), "sem_sim": Summary(0.80, 0.75, 0.85, 5),
+                           "diversity": Summary(1.3, 1.2, 1.4, 5), "air_ratio": Summary(0.0, 0.0, 0.0, 5),
+                           "m_fid": Summary(0.5, 0.4, 0.6, 5)}},
+        GROUND_TRUTH: {"gen": {"diversity": Summary(1.35, 1.3, 1.4, 5)}},
+    }
+    result = EvaluationResult(EvalConfig(tasks=("gen",)), "", [info("theirs"), info("ours")], [], [], summaries, {},
+                              [], "", True, None)
+    got = {s.metric: (s.verdict, s.overlap) for s in standings(result, "ours", ("mpjpe_m", "sem_sim", "diversity",
+                                                                                 "air_ratio", "m_fid"))}
+    # MPJPE lower is better; SemSim higher; diversity closest to the data's 1.35; 0.0001 prints as 0.000
+    assert got == {"mpjpe_m": ("ahead", False), "sem_sim": ("behind", True), "diversity": ("behind", False),
+                   "air_ratio": ("tied", True)}  # M-FID: no number of ours, left out
+
+
 # ----------------------------------------------------------------------------- end to end
 
 
@@ -141,6 +165,7 @@ def test_eval_quick_writes_the_report_with_the_three_tables(report):
     assert "| Task | Method | MPJPE↓" in text and "| Method | Architecture | Data / Recipe | MPJPE↓" in text
     assert "EgoPriMo" in text and "single-stream concat" in text and "Single-stream concat" in text
     assert "(ego windows only)" in text  # the data recipe the single-stream one was trained on (table 3)
+    assert "## EgoPriMo against each other method" in text and "| Reconstruction | single-stream concat |" in text
     assert "sampler euler, 3 steps" in text and "sampler euler, 2 steps" in text  # @3 beside --steps 2
     assert " M parameters, flow_matching" in text
     assert "not comparable" in text and "*1.040*" in text  # the paper's numbers, labelled

@@ -7,8 +7,8 @@
 #   Single-stream concat     the fusion ablation, the whole mixture
 #   EgoPriMo, ego-only data  the data-recipe ablation: only windows with ego frames
 #   UniEgoMotion             the DDPM baseline (engine/baselines/uniegomotion.py), ego windows
-#                            only as its paper retrains it; sampled with 50 respaced steps and
-#                            with its whole 1000-step chain
+#                            only as its paper retrains it; sampled with 50 respaced steps (the
+#                            tables) and with its whole 1000-step chain (6 clips, REPORT/uniegomotion_1000_steps)
 #
 # Budget: 1000 optimizer steps of batch 16, AdamW lr 2e-4 cosine, 10.1-10.5 M parameters each.
 # Usage:  bench/baselines.sh [DATA_DIR] [RUNS_DIR] [REPORT_DIR]
@@ -56,10 +56,15 @@ lane_b=$!
 wait $lane_a
 wait $lane_b
 
+# the tables: every model on the 17 held-out clips, 50 sampling steps (UniEgoMotion: 50 respaced DDPM steps)
 egoprimo eval --checkpoint "$RUNS/budget_triple/checkpoint" \
   --compare "UniEgoMotion=$RUNS/budget_uem/checkpoint" \
-  --compare "UniEgoMotion, 1000 steps=$RUNS/budget_uem/checkpoint@1000" \
   --compare "Single-stream concat=$RUNS/budget_single/checkpoint" \
   --compare "EgoPriMo, ego-only data=$RUNS/budget_egoonly/checkpoint" \
   --compare "EgoPriMo shipped (13400 steps)=assets/checkpoints/small" \
   --data "$DATA/synth500" --out "$REPORT" --threads 2
+# UniEgoMotion's whole 1000-step chain beside its 50 respaced steps, on the first 6 of those clips
+egoprimo eval --checkpoint "$RUNS/budget_triple/checkpoint" \
+  --compare "UniEgoMotion=$RUNS/budget_uem/checkpoint" \
+  --compare "UniEgoMotion, 1000 steps=$RUNS/budget_uem/checkpoint@1000" \
+  --data "$DATA/synth500" --samples 6 --out "$REPORT/uniegomotion_1000_steps" --threads 2

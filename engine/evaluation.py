@@ -176,15 +176,13 @@ def parse_method(spec: str) -> Method:
     if not sep or not name.strip() or not path.strip():
         raise EvaluationError(f"--compare {spec!r}: expected NAME=CHECKPOINT[@STEPS], e.g. "
                               f"UniEgoMotion=runs/uem/checkpoint or 'UniEgoMotion 1000=runs/uem/checkpoint@1000'")
-    path, at, steps_text = path.strip().rpartition("@") if "@" in path else ("", "", path.strip())
-    steps = None
-    if at:
+    path, steps = path.strip(), None
+    if "@" in path:
+        path, _, steps_text = path.rpartition("@")
         if not steps_text.isdigit() or int(steps_text) < 1:
             raise EvaluationError(f"--compare {spec!r}: the steps after '@' must be an integer >= 1, "
                                   f"got {steps_text!r}")
         steps = int(steps_text)
-    else:
-        path = steps_text
     checkpoint = Path(path)
     if not checkpoint.is_dir():
         raise EvaluationError(f"--compare {spec!r}: no checkpoint folder {checkpoint} (pass a folder written by "

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The equal-budget comparison behind docs/report_baselines (the paper's tables 1-3 on the
 # synthetic world): four `small` models trained from scratch with the same budget on the same
-# clips, then one `egoprimo eval` of all of them beside the shipped checkpoint.
+# clips, then `egoprimo eval` of all of them beside the shipped checkpoint (two reports).
 #
 #   EgoPriMo                 Triple-stream DiT, the whole mixture (text-only windows too)
 #   Single-stream concat     the fusion ablation, the whole mixture
@@ -10,14 +10,18 @@
 #                            only as its paper retrains it; sampled with 50 respaced steps (the
 #                            tables) and with its whole 1000-step chain (6 clips, REPORT/uniegomotion_1000_steps)
 #
-# Budget: 1000 optimizer steps of batch 16, AdamW lr 2e-4 cosine, 10.1-10.5 M parameters each.
+# Budget: 1000 optimizer steps of batch 16, AdamW lr 2e-4 cosine, 10.0-10.2 M parameters each.
 # Usage:  bench/baselines.sh [DATA_DIR] [RUNS_DIR] [REPORT_DIR]
 #         (defaults data, runs and docs/report_baselines in the repository). Missing datasets are
 #         synthesized first. Resumable: rerun it after an interruption; a run continues from
 #         its last checkpoint (every 100 steps) and finished runs are skipped. Two runs train
-#         side by side with one thread each (on 2 cores: ~2 h for UniEgoMotion, the slowest,
-#         ~1 h for the single-stream model, ~1.5 h for each DiT; logs in RUNS_DIR/budget_*.log).
+#         side by side with one thread each (on 2 cores, 7-8 s a step: ~2.2 h for UniEgoMotion and
+#         for the single-stream model, less for each DiT; logs in RUNS_DIR/budget_*.log).
 set -euo pipefail
+if [ "${1:-}" = "-h" ] || [ "${1:-}" = "--help" ]; then
+  sed -n '2,/^set -euo/p' "$0" | sed '$d' | sed 's/^# \{0,1\}//'
+  exit 0
+fi
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 DATA=$(realpath -m "${1:-$ROOT/data}")
 RUNS=$(realpath -m "${2:-$ROOT/runs}")

@@ -89,12 +89,13 @@ def bench_model(repeats: int) -> dict[str, float]:
         return model(x_tau, t, cond)
 
     results = {f"params_{name}": float(parameter_count(c)) for name, c in PRESETS.items()}
+    samples, warmup = max(1, repeats // 5), int(repeats >= 15)  # --quick: one sample each, warmed by the forwards
     with torch.no_grad():
         results["small_forward_ms"] = 1e3 * median_seconds(lambda: velocity(x, tau), repeats)
         for steps in (50, 10, 4):
             results[f"small_euler{steps}_8s_ms"] = 1e3 * median_seconds(
-                lambda: sample_euler(velocity, x, steps), max(1, repeats // 5))
-        results["small_heun4_8s_ms"] = 1e3 * median_seconds(lambda: sample_heun(velocity, x, 4), max(1, repeats // 5))
+                lambda: sample_euler(velocity, x, steps), samples, warmup)
+        results["small_heun4_8s_ms"] = 1e3 * median_seconds(lambda: sample_heun(velocity, x, 4), samples, warmup)
     return results
 
 

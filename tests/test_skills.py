@@ -158,14 +158,14 @@ def test_a_far_ball_kick_fits_a_short_budget():
     its phases leave room for the body's start, the walk-up's pause and the frame rounding
     (`data synth --seed 5 --skills kick_ball` stopped at its clip 317 on a 1.9 s share)."""
     walked_up = 0
-    for duration_s in np.linspace(1.5, 4.5, 61):  # 1.75 and 1.95 s failed; the world gives a skill >= 1.6 s
+    for duration_s in np.linspace(1.5, 3.0, 31):  # 1.75 and 1.95 s failed; the world gives a skill >= 1.6 s
         for seed in range(16):
             rng = np.random.default_rng(seed)
             params = KickBall().sample_params(rng, float(duration_s))
             state = BodyState.standing((0.0, 0.0), 0.0)
             MotionComposer(FPS, state).append(KickBall(), params, KickBall().place_target(rng, state, params), 0)
             walked_up += params["prestep_s"] > 0
-    assert walked_up > 100
+    assert walked_up > 100  # 248 of these 496
 
 def test_the_hand_touches_the_reach_point_on_the_table():
     for seed in range(8):

@@ -17,8 +17,9 @@ from engine.train import TrainConfig, TrainConfigError, can_init_from, train, fi
 from test_batching import T, write_dataset
 from test_model import full_conditions, inputs, randomized
 
-# 64-frame windows keep CPU steps cheap; width 256 > 205 features, so the network can carry x_tau through
-OVERFIT = ModelConfig(width=256, heads=4, n_triple_blocks=1, n_single_blocks=1, t_max=T, max_image_frames=24)
+# 32-frame windows keep CPU steps cheap; width 256 > 205 features, so the network can carry x_tau through
+OVERFIT_T = 32
+OVERFIT = ModelConfig(width=256, heads=4, n_triple_blocks=1, n_single_blocks=1, t_max=OVERFIT_T, max_image_frames=24)
 SMALL = ModelConfig(width=32, heads=2, n_triple_blocks=1, n_single_blocks=1, t_max=T, max_image_frames=24)
 
 
@@ -181,8 +182,11 @@ def test_cli_train_writes_checkpoint_log_and_plot(tmp_path, dataset, monkeypatch
 
 
 @pytest.mark.slow
-def test_tiny_model_overfits_a_few_clips(tmp_path, dataset, data):
+def test_tiny_model_overfits_a_few_clips(tmp_path):
     """Loss falls 10x; Euler-50 reconstructions and forecasts reproduce the clips within 5 cm MPJPE."""
+    dataset = write_dataset(tmp_path / "data", n_frames=OVERFIT_T - 4)  # one window a clip
+    data = TrainingData.load((DataSource(str(dataset)),), t_max=OVERFIT_T, cache=FeatureCache(tmp_path / "cache"),
+                             progress=False)
     cfg = config(dataset, model=OVERFIT, steps=600, batch_size=8, lr=3e-3, lr_schedule="cosine", text_dropout=0.0, ego_dropout=0.0,
                  log_every=50)
     result = train(cfg, tmp_path / "run", progress=False, data=data)

@@ -15,8 +15,8 @@
 #         (defaults data, runs and docs/report_baselines in the repository). Missing datasets are
 #         synthesized first. Resumable: rerun it after an interruption; a run continues from
 #         its last checkpoint (every 100 steps) and finished runs are skipped. Two runs train
-#         side by side with one thread each (on 2 cores, 7-8 s a step: ~2.2 h for UniEgoMotion and
-#         for the single-stream model, less for each DiT; logs in RUNS_DIR/budget_*.log).
+#         side by side with one thread each (on 2 cores: ~2.3 h for UniEgoMotion and for the
+#         single-stream model at 7-8 s a step, ~1.3 h for each DiT at 3-4 s; logs in RUNS_DIR/budget_*.log).
 set -euo pipefail
 if [ "${1:-}" = "-h" ] || [ "${1:-}" = "--help" ]; then
   sed -n '2,/^set -euo/p' "$0" | sed '$d' | sed 's/^# \{0,1\}//'

@@ -7,6 +7,7 @@ cores and torch's thread count are printed with them.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -170,16 +171,16 @@ def bench_quality_vs_steps(repeats: int) -> dict[str, float]:
     return bench_quality(n_clips=12)
 
 
-def bench_live_session(repeats: int, duration_s: float | None = None) -> dict[str, float]:
+def bench_live_session(repeats: int, duration_s: float | None = None, session=None) -> dict[str, float]:
     from app.bench_live import bench_live
 
-    return bench_live(duration_s or (10.0 if repeats < 15 else 60.0))
+    return bench_live(duration_s or (10.0 if repeats < 15 else 60.0), session=session)
 
 
-def bench_remote_session(repeats: int) -> dict[str, float]:
+def bench_remote_session(repeats: int, session=None) -> dict[str, float]:
     from app.bench_remote import bench_remote
 
-    return bench_remote(10.0 if repeats < 15 else 60.0)
+    return bench_remote(10.0 if repeats < 15 else 60.0, session=session)
 
 
 SECTIONS = ("motion", "model", "synth", "encoders", "robot", "control", "quality", "live", "remote")
@@ -202,19 +203,34 @@ def run_benchmarks(quick: bool = False, out: Path | None = None, only: tuple[str
     }
     print("egoprimo bench: " + ", ".join(f"{k} {v}" for k, v in header.items()))
     results: dict[str, float] = {}
-    sections = (("motion", bench_motion), ("model", bench_model), ("synth", bench_synth),
-                ("encoders", bench_encoders), ("robot", bench_robot), ("control", bench_control),
-                ("quality", bench_quality_vs_steps),
-                ("live", lambda r: bench_live_session(r, live_duration_s)), ("remote", bench_remote_session))
-    for name, bench in sections:
-        if only and name not in only:
-            continue
-        print(f"[{name}]", flush=True)
-        started = time.perf_counter()
-        for key, value in bench(repeats).items():
-            results[key] = value
-            print(f"  {key:50s} {value:12.3f}" if abs(value) < 10 else f"  {key:50s} {value:12.1f}", flush=True)
-        print(f"  ({name}: {time.perf_counter() - started:.1f} s)", flush=True)
+    with contextlib.ExitStack() as stack:
+        shared: list = []
+
+        def live_session():
+            """--quick: the live and remote sections share one live session (its start-up is ~10 s);
+            otherwise each starts its own, so that neither measures the other's leftovers."""
+            if not quick:
+                return None
+            if not shared:
+                from app.bench_live import live_app_session
+
+                shared.append(stack.enter_context(live_app_session()))
+            return shared[0]
+
+        sections = (("motion", bench_motion), ("model", bench_model), ("synth", bench_synth),
+                    ("encoders", bench_encoders), ("robot", bench_robot), ("control", bench_control),
+                    ("quality", bench_quality_vs_steps),
+                    ("live", lambda r: bench_live_session(r, live_duration_s, live_session())),
+                    ("remote", lambda r: bench_remote_session(r, live_session())))
+        for name, bench in sections:
+            if only and name not in only:
+                continue
+            print(f"[{name}]", flush=True)
+            started = time.perf_counter()
+            for key, value in bench(repeats).items():
+                results[key] = value
+                print(f"  {key:50s} {value:12.3f}" if abs(value) < 10 else f"  {key:50s} {value:12.1f}", flush=True)
+            print(f"  ({name}: {time.perf_counter() - started:.1f} s)", flush=True)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps({"header": header, "results": results}, indent=1))

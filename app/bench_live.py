@@ -9,6 +9,7 @@ after the start-up; and over the second half, which shows whether it levels off)
 
 from __future__ import annotations
 
+import contextlib
 import os
 import resource
 import time
@@ -33,8 +34,9 @@ def total_rss_mb(session) -> float:
     return rss_mb() + (rss_mb(child) if child else 0.0)
 
 
-def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print) -> dict[str, float]:
-    """Run a scripted live session of `duration_s` simulated seconds (in real time)."""
+@contextlib.contextmanager
+def live_app_session():
+    """The live app as `egoprimo run` starts it (the model in its own process), closed on exit."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
     from engine.checkpoint import shipped_checkpoint_dir
@@ -43,36 +45,45 @@ def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print) -> dic
     limit_malloc_arenas()  # as `egoprimo run` does, before the model's process starts
     session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), say=lambda text: None)
     session.start()
-    prompt_latency, rtf, memory, fall_prompts = [], [], [], []
-    falls_seen = 0
     try:
-        session.wait_until(2.0)
-        rss0 = total_rss_mb(session)
-        next_prompt, k, next_sample = 2.0, 0, 3.0
-        prompt = session.engine.status().prompt
-        while session.clock_s < duration_s and session.running:
-            if session.clock_s >= next_prompt:
-                plans = session.engine.status().replans
-                prompt = PROMPTS[k % len(PROMPTS)]
-                session.handle(prompt)
-                k += 1
-                next_prompt += every_s
-                plan = session.engine.wait_for_plan(plans, timeout_s=10)
-                while plan is not None and plan.task != "gen":  # the plan that answers the prompt
-                    plan = session.engine.wait_for_plan(plan.index, timeout_s=10)
-                if plan is not None:
-                    prompt_latency.append(session.engine.status().prompt_to_motion_s)
-            if session.clock_s >= next_sample:
-                rtf.append(session.real_time_factor())
-                memory.append(total_rss_mb(session) - rss0)
-                next_sample += 1.0
-            if session.tracker.falls > falls_seen:
-                falls_seen = session.tracker.falls
-                fall_prompts.append(f"{session.clock_s:.1f} s, prompt {prompt!r}")
-            time.sleep(0.01)
-        status = session.engine.status()
+        yield session
     finally:
         session.close()
+
+
+def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print, session=None) -> dict[str, float]:
+    """Run a scripted live session of `duration_s` simulated seconds (in real time): a fresh
+    one, or `session` (from live_app_session, not yet prompted) left running."""
+    if session is None:
+        with live_app_session() as session:
+            return bench_live(duration_s, every_s, say, session)
+    prompt_latency, rtf, memory, fall_prompts = [], [], [], []
+    falls_seen = 0
+    session.wait_until(2.0)
+    rss0 = total_rss_mb(session)
+    next_prompt, k, next_sample = 2.0, 0, 3.0
+    prompt = session.engine.status().prompt
+    while session.clock_s < duration_s and session.running:
+        if session.clock_s >= next_prompt:
+            plans = session.engine.status().replans
+            prompt = PROMPTS[k % len(PROMPTS)]
+            session.handle(prompt)
+            k += 1
+            next_prompt += every_s
+            plan = session.engine.wait_for_plan(plans, timeout_s=10)
+            while plan is not None and plan.task != "gen":  # the plan that answers the prompt
+                plan = session.engine.wait_for_plan(plan.index, timeout_s=10)
+            if plan is not None:
+                prompt_latency.append(session.engine.status().prompt_to_motion_s)
+        if session.clock_s >= next_sample:
+            rtf.append(session.real_time_factor())
+            memory.append(total_rss_mb(session) - rss0)
+            next_sample += 1.0
+        if session.tracker.falls > falls_seen:
+            falls_seen = session.tracker.falls
+            fall_prompts.append(f"{session.clock_s:.1f} s, prompt {prompt!r}")
+        time.sleep(0.01)
+    status = session.engine.status()
     for line in fall_prompts:
         say(f"  fall at {line}")
     half = len(memory) // 2

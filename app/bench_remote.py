@@ -10,7 +10,6 @@ same 2 cores as everything else).
 from __future__ import annotations
 
 import json
-import os
 import socket
 import threading
 import time
@@ -26,22 +25,21 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def bench_remote(duration_s: float = 60.0, every_s: float = 4.0, say=print) -> dict[str, float]:
-    """Half of `duration_s` (session clock) with Zenoh prompts only, half with a browser on the view too."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+def bench_remote(duration_s: float = 60.0, every_s: float = 4.0, say=print, session=None) -> dict[str, float]:
+    """Half of `duration_s` (session clock) with Zenoh prompts only, half with a browser on the view too;
+    on a fresh live session, or on `session` (from app.bench_live.live_app_session), left running."""
+    if session is None:
+        from app.bench_live import live_app_session
+
+        with live_app_session() as session:
+            return bench_remote(duration_s, every_s, say, session)
     import zenoh
 
     from app.headless_browser import HeadlessBrowser
-    from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
     from app.view import BrowserView
     from app.zenoh_bridge import ZenohBridge, client_config, default_config
-    from engine.checkpoint import shipped_checkpoint_dir
-    from engine.model_process import ModelProcess
 
-    limit_malloc_arenas()
     zenoh_port = _free_port()
-    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), say=lambda text: None)
-    session.start()
     bridge = ZenohBridge(session, config=default_config(f"tcp/127.0.0.1:{zenoh_port}"))
     bridge.start()
     view = BrowserView(session, port=_free_port())
@@ -56,7 +54,7 @@ def bench_remote(duration_s: float = 60.0, every_s: float = 4.0, say=print) -> d
             answered.setdefault(prompt, time.perf_counter())
 
     subscriber = client.declare_subscriber("egoprimo/g1/motion", on_motion)
-    k = 0
+    k = next(i for i, p in enumerate(PROMPTS) if p != session.engine.status().prompt)  # a prompt that changes it
 
     def send_prompts(seconds: float) -> tuple[list, list, list]:
         """A prompt every every_s for `seconds` of session clock: (latencies s, view rates, RTFs)."""
@@ -98,7 +96,6 @@ def bench_remote(duration_s: float = 60.0, every_s: float = 4.0, say=print) -> d
         client.close()
         view.close()
         bridge.close()
-        session.close()
 
     def ms(latencies: list) -> np.ndarray:
         return 1e3 * np.array(latencies) if latencies else np.array([np.nan])

@@ -223,12 +223,12 @@ def corner_frame(side: str, k: int) -> str:
 
 
 def g1_urdf_with_soles(contact_rectangle_m: tuple[float, float] | None = None) -> tuple[str, str]:
-    """(URDF folder, URDF text) of the G1 with absolute mesh paths and fixed frames
+    """(URDF folder, URDF text) of the G1 for placo (no meshes) with fixed frames
     `left_foot` / `right_foot` at the sole centres (z up), and, given contact_rectangle_m
     (length, width), `{side}_foot_corner{k}` at its corners (CORNER_SIGNS), for the
     corner contacts."""
     urdf = g1.g1_urdf_path()
-    text = urdf.read_text().replace(g1.MESH_URI_PREFIX, f"{g1.g1_mesh_dir(urdf)}/")
+    text = g1.g1_urdf_for_placo(urdf)
     x, y, z = SOLE_IN_ANKLE_M
     frames = [(f"{side}_foot", side, x, y) for side in SIDES]
     if contact_rectangle_m is not None:

@@ -152,6 +152,14 @@ def g1_mesh_dir(urdf_path: Path | None = None) -> Path:
     return (urdf_path or g1_urdf_path()).parent.parent / "meshes"
 
 
+def g1_urdf_for_placo(urdf_path: Path | None = None) -> str:
+    """The URDF's text without its <visual> and <collision> elements: placo (pinocchio) needs
+    only the kinematic tree and the inertias, and parsing the meshes of those elements took
+    ~3 s a RobotWrapper (placo.Flags.ignore_collisions still loads them) against ~10 ms."""
+    text = (urdf_path or g1_urdf_path()).read_text()
+    return re.sub(r"<(visual|collision)\b.*?</\1>", "", text, flags=re.S)
+
+
 @lru_cache(maxsize=4)
 def g1_joints(urdf_path: Path | None = None) -> tuple[G1Joint, ...]:
     """The URDF's revolute joints in file order, with their `<limit>`s."""

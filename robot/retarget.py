@@ -397,12 +397,11 @@ def convex_hull_ccw(points: np.ndarray) -> np.ndarray:
 
 
 def load_g1_placo():
-    """A placo RobotWrapper of the G1 URDF (mesh URIs made absolute; collisions ignored)."""
+    """A placo RobotWrapper of the G1 URDF (kinematics and inertias: no meshes)."""
     import placo
 
     urdf = g1.g1_urdf_path()
-    text = urdf.read_text().replace(g1.MESH_URI_PREFIX, f"{g1.g1_mesh_dir(urdf)}/")
-    robot = placo.RobotWrapper(str(urdf.parent), placo.Flags.ignore_collisions, text)
+    robot = placo.RobotWrapper(str(urdf.parent), placo.Flags.ignore_collisions, g1.g1_urdf_for_placo(urdf))
     names = tuple(robot.joint_names())
     if names != g1.JOINT_NAMES:
         raise g1.G1AssetsNotFoundError(f"{urdf}: placo reads joints {names}, expected JOINT_NAMES")

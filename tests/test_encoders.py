@@ -250,6 +250,25 @@ def test_text_pooled_matches_sentence_transformers(text_encoder):
     assert (cos > 0.9999).all(), cos
 
 
+def test_text_tokens_are_transformers_bert_hidden_states(text_encoder):
+    """engine/encoders/minilm.py is BertModel: the same first and last hidden states, token by token."""
+    import torch
+    from transformers import AutoModel, AutoTokenizer
+
+    tokenizer = AutoTokenizer.from_pretrained(str(default_model_path()), local_files_only=True)
+    bert = AutoModel.from_pretrained(str(default_model_path()), local_files_only=True).eval()
+    texts = [*TEXTS, "turn left " * 20]  # the last one truncated
+    batch = tokenizer(texts, padding=True, truncation=True, max_length=text_encoder.config.max_length,
+                      return_tensors="pt")
+    with torch.no_grad():
+        hidden = bert(**batch, output_hidden_states=True).hidden_states
+    ours = text_encoder.encode(texts)
+    mask = batch["attention_mask"].bool().numpy()
+    np.testing.assert_array_equal(ours.token_mask[:, : mask.shape[1]], mask)
+    np.testing.assert_allclose(ours.tokens[:, : mask.shape[1]][mask], hidden[-1].numpy()[mask], atol=2e-5)
+    np.testing.assert_allclose(ours.word_tokens[:, : mask.shape[1]][mask], hidden[0].numpy()[mask], atol=2e-5)
+
+
 def test_text_truncates_to_max_length():
     encoder = TextEncoder(TextEncoderConfig(max_length=8))
     features = encoder.encode([TEXTS[2], "sit"])

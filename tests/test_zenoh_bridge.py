@@ -194,14 +194,15 @@ def test_frames_and_head_poses_over_zenoh_are_the_egocentric_source(tmp_path):
         errors = run_client(tmp_path, EGO_CLIENT, port)
         assert len(errors) == 1 and "did not decode" in errors[0]["error"], errors
         assert session.pushed_frames == 20 and session.pushed_poses == 20
-        t_now = session.clock_s
+        ego, t_now = session.engine.ego, session.clock_s
         deadline = time.monotonic() + 10.0  # the encoder runs on its own thread: a loaded machine leaves frames queued
-        while True:
-            times, features = session.engine.ego.frames_between(t_now - 6.0, t_now + 1.0)
-            if len(times) >= 18 or time.monotonic() > deadline:
-                break
+        while ego.encoded + ego.dropped < 20 and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert len(times) >= 18 and features.shape[1] == 1280  # encoded (a frame still queued may be missing)
+        time.sleep(0.1)  # the last one counted is in the buffer a moment later
+        times, features = ego.frames_between(t_now - 60.0, t_now + 10.0)
+        # every frame encoded is in the buffer; one the encoder fell > 8 behind on was dropped and counted
+        assert ego.encoded + ego.dropped == 20 and len(times) == ego.encoded >= 15, (ego.encoded, ego.dropped)
+        assert features.shape[1] == 1280 and (np.diff(times) > 0).all()
         assert session.latest_ego[1].shape == (128, 128, 3)  # centre-cropped and resized
         assert "20 frames and 20 head poses" in session.handle("/source").text
         assert session.handle("/mode mimic").ok  # a wearer's stream: mimic is allowed

@@ -206,8 +206,12 @@ class TextTable:
 
     @classmethod
     def from_features(cls, encoded, sentences: tuple[str, ...] = ()) -> TextTable:
-        """From engine.encoders.text.TextFeatures."""
-        return cls(encoded.tokens, encoded.token_mask, encoded.pooled, tuple(sentences), encoded.word_tokens)
+        """From engine.encoders.text.TextFeatures, cut to the longest text's tokens: the padding
+        after it is masked out of every attention (the motion comes out the same to 1e-5), and the
+        text stream of a batch is then ~10 tokens instead of the encoder's max_length 32."""
+        n = max(1, int(np.asarray(encoded.token_mask).sum(axis=1).max(initial=0)))
+        words = None if encoded.word_tokens is None else encoded.word_tokens[:, :n]
+        return cls(encoded.tokens[:, :n], encoded.token_mask[:, :n], encoded.pooled, tuple(sentences), words)
 
     def token_features(self, text_id: int, token_dim: int) -> np.ndarray:
         """(L, token_dim) features of one text as the model reads them: the last layer (384), then the

@@ -17,9 +17,10 @@ from engine.train import TrainConfig, TrainConfigError, can_init_from, train, fi
 from test_batching import T, write_dataset
 from test_model import full_conditions, inputs, randomized
 
-# 32-frame windows keep CPU steps cheap; width 256 > 205 features, so the network can carry x_tau through
+# 32-frame windows (1.1 s: 11 ego frames at 10 fps) keep CPU steps cheap; width 256 > 205 features, so the
+# network can carry x_tau through
 OVERFIT_T = 32
-OVERFIT = ModelConfig(width=256, heads=4, n_triple_blocks=1, n_single_blocks=1, t_max=OVERFIT_T, max_image_frames=24)
+OVERFIT = ModelConfig(width=256, heads=4, n_triple_blocks=1, n_single_blocks=1, t_max=OVERFIT_T, max_image_frames=12)
 SMALL = ModelConfig(width=32, heads=2, n_triple_blocks=1, n_single_blocks=1, t_max=T, max_image_frames=24)
 
 

@@ -180,9 +180,9 @@ def test_a_prompt_typed_in_the_page_changes_the_motion(live_view):
     assert (wrists_over_head > -0.15).all(), f"the hands did not go up: wrists {wrists_over_head} m over the head"
     assert any("browser > raise both hands" in line for line in printed)
     browser.click("Stop (hold the pose)")
-    deadline = time.monotonic() + 10
-    while not session.engine.status().holding and time.monotonic() < deadline:
+    deadline = time.monotonic() + 10  # the page's answer is written after the engine holds: wait for both
+    while not (session.engine.status().holding and "holding" in view.answer.content) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert session.engine.status().holding
+    assert session.engine.status().holding, view.answer.content
     view._send("   ")  # an empty box: the page says what to do, nothing is sent
     assert "type a prompt first" in view.answer.content and session.engine.status().holding

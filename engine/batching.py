@@ -207,8 +207,8 @@ class TextTable:
     @classmethod
     def from_features(cls, encoded, sentences: tuple[str, ...] = ()) -> TextTable:
         """From engine.encoders.text.TextFeatures, cut to the longest text's tokens: the padding
-        after it is masked out of every attention (the motion comes out the same to 1e-5), and the
-        text stream of a batch is then ~10 tokens instead of the encoder's max_length 32."""
+        after it is masked out of every attention (the shipped model's output moved by 3e-6), and the
+        text stream is then as long as the longest text (a prompt: its own tokens), not max_length 32."""
         n = max(1, int(np.asarray(encoded.token_mask).sum(axis=1).max(initial=0)))
         words = None if encoded.word_tokens is None else encoded.word_tokens[:, :n]
         return cls(encoded.tokens[:, :n], encoded.token_mask[:, :n], encoded.pooled, tuple(sentences), words)

@@ -289,8 +289,8 @@ class EgoBuffer:
                 started = time.perf_counter()
                 pooled = self._encode(image)
                 self.encode_times_s.append(time.perf_counter() - started)
-                self.encoded += 1
                 self.push_features(t_s, pooled)
+                self.encoded += 1  # counted once it is in the buffer
             except Exception as error:  # a bad frame must not stop the stream
                 log.warning("ego buffer: could not encode a frame: %s", error)
             finally:

@@ -198,7 +198,6 @@ def test_frames_and_head_poses_over_zenoh_are_the_egocentric_source(tmp_path):
         deadline = time.monotonic() + 10.0  # the encoder runs on its own thread: a loaded machine leaves frames queued
         while ego.encoded + ego.dropped < 20 and time.monotonic() < deadline:
             time.sleep(0.05)
-        time.sleep(0.1)  # the last one counted is in the buffer a moment later
         times, features = ego.frames_between(t_now - 60.0, t_now + 10.0)
         # every frame encoded is in the buffer; one the encoder fell > 8 behind on was dropped and counted
         assert ego.encoded + ego.dropped == 20 and len(times) == ego.encoded >= 15, (ego.encoded, ego.dropped)

@@ -61,9 +61,9 @@ class MiniLM(nn.Module):
     def forward(self, ids: Tensor, mask: Tensor) -> list[Tensor]:
         positions = torch.arange(ids.shape[1], device=ids.device)
         x = self.embedding_norm(self.word(ids) + self.position(positions) + self.token_type.weight[0])
-        states = [x]
+        states, mask = [x], mask.bool()
         for layer in self.layers:
-            x = layer(x, mask.bool())
+            x = layer(x, mask)
             states.append(x)
         return states
 

@@ -259,13 +259,18 @@ def build_parser() -> argparse.ArgumentParser:
         "real-time factor. A reference that walks, turns or side-steps is followed by stepping\n"
         "(robot/stepping.py: footsteps toward where its feet land, placo's walk pattern, 0.1 m steps\n"
         "at the robot's own pace; the arms hold the stand pose meanwhile), then the path error; other\n"
-        "references keep the feet planted (kicks in single support are not built yet)."),
+        "references keep the feet planted. A kick (a foot off the floor and 10 cm up while the other\n"
+        "stands) is swung in single support: the balance shifted onto the standing foot, the swing\n"
+        "fitted into what the G1 holds on one foot (25 cm ahead, 12 cm high, at least 1 s), then\n"
+        "landed; --no-free-swings walks its approach and landing and leaves the swing out."),
         formatter_class=argparse.RawDescriptionHelpFormatter)
     tr.add_argument("motion", type=Path, help="SMPL motion clip (.npz)")
     tr.add_argument("--headless", action="store_true", help="no browser view")
     tr.add_argument("--video", type=Path, help="render an mp4 of the robot beside the reference")
     tr.add_argument("--push", type=float, metavar="N",
                     help="push the pelvis forward with N newtons for 0.2 s at t = 1 s")
+    tr.add_argument("--no-free-swings", dest="free_swings", action="store_false",
+                    help="walk a kick's approach and landing, leave its swing out (default: swing it on one foot)")
 
     rp = _add(sub, "replay", help="replay a recorded session: a timeline in the browser view, or re-simulated "
                                   "with --headless")
@@ -363,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
         if name == "robot track":
             from app.robot_commands import track_command
 
-            return track_command(args.motion, args.headless, args.video, args.push)
+            return track_command(args.motion, args.headless, args.video, args.push, args.free_swings)
         if name == "robot play":
             from app.robot_commands import play_command
 

@@ -68,7 +68,8 @@ PUSH_START_S, PUSH_DURATION_S = 1.0, 0.2  # `--push N`: N newtons forward at the
 VIDEO_FPS = 30.0
 
 
-def track_command(motion: Path, headless: bool, video: Path | None, push_n: float | None) -> int:
+def track_command(motion: Path, headless: bool, video: Path | None, push_n: float | None,
+                  free_swings: bool = True) -> int:
     """Retarget a motion, then run it on the simulated G1 under the whole-body controller."""
     import numpy as np
 
@@ -78,6 +79,7 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
     from robot.retarget import Retargeter, yaw_of
     from robot.robot_csv import RobotMotion
     from robot.sim import SimulatedG1
+    from robot.stepping import StepConfig
 
     clip = resample_clip(read_clip(motion), VIDEO_FPS)
     joints = joints_from_pose(clip.pose_aa, clip.trans)  # (T, 24, 3)
@@ -87,7 +89,8 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
         print("egoprimo robot track: runs headless (the browser view shows the live app, `egoprimo`; --video F.mp4 "
               "shows this run)", file=sys.stderr)
     print("controller: placo whole-body dynamics QP, 250 Hz; a reference that walks is followed by stepping "
-          "(placo footsteps + walk pattern), otherwise the feet stay planted")
+          "(placo footsteps + walk pattern), otherwise the feet stay planted; kicks are "
+          + ("swung on one foot" if free_swings else "walked, their swing left out (--no-free-swings)"))
     sim = SimulatedG1(realtime=False)
     pelvis = sim._mujoco.mj_name2id(sim.model, sim._mujoco.mjtObj.mjOBJ_BODY, "pelvis")
     frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -100,7 +103,8 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
             frames.append((np.array(state.base_pos_m), np.array(state.base_quat_wxyz), np.array(state.joint_pos_rad)))
 
     started = time.perf_counter()
-    result = track(sim, reference, on_tick=on_tick, progress=True)
+    result = track(sim, reference, on_tick=on_tick, progress=True,
+                   step_config=StepConfig(free_swings=free_swings))
     elapsed_s = time.perf_counter() - started
     key_cm = 100 * result.keypoint_error_m
     if result.footsteps:
@@ -108,6 +112,8 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
               f"reference's {(reference.n_frames - 1) / reference.fps:.1f} s); the pelvis stayed within "
               f"{100 * result.path_error_m:.1f} cm of the reference's path and ended {100 * result.end_error_m:.1f} cm "
               f"and {result.end_yaw_error_deg:.1f} deg from its end; the arms hold the stand pose while stepping")
+    if result.swings:
+        print(f"free swings: {result.swings} (a kick or a lift swung in single support)")
     print(f"tracked {result.time_s[-1]:.2f} s in {elapsed_s:.1f} s "
           f"(real-time factor {result.real_time_factor:.2f})" + (f", pushed {push_n:g} N forward at the pelvis "
                                                                   f"for {PUSH_DURATION_S:g} s at {PUSH_START_S:g} s"

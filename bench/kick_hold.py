@@ -3,12 +3,13 @@
 The first --clips kicks of the synthetic world (seed --seed, skill kick_ball: walk up to a
 ball, kick it with one foot, walk on) are retargeted with their ball contacts and tracked
 in the simulator by the whole-body controller with free swings (robot.stepping,
-StepConfig(free_swings=True)): the walk-up stepped, the kick swung in single support.
-Per clip: footsteps, swings, falls and when, keypoint error, foot slip; then how many
-held (no fall).
+StepConfig.free_swings, the default): the walk-up stepped, the kick swung in single support
+(--no-free-swings: the kick's approach and landing walked, its swing left out).
+A clip stops at its first fall (track's max_falls=1). Per clip: footsteps, swings, whether
+and when it fell, keypoint error, foot slip; then how many held.
 
-    python bench/kick_hold.py                 # 9 kicks, seed 0 (~5-8 min on 2 cores)
-    python bench/kick_hold.py --clips 3 --out kicks.json
+    python bench/kick_hold.py                          # 9 kicks, seed 0 (~1.5 min on 2 cores)
+    python bench/kick_hold.py --clips 24 --seeds 0 1 2 --workers 2 --out kicks.json   # ~6 min
 """
 
 from __future__ import annotations
@@ -17,10 +18,12 @@ import argparse
 import json
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 
-def kick_hold(n_clips: int = 9, seed: int = 0, say=print) -> list[dict]:
+def kick_row(seed: int, index: int, free_swings: bool = True) -> dict:
+    """Track kick `index` of the synthetic world `seed` (with free swings, or not); stop at its first fall."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from engine.skeleton import joints_from_pose
     from engine.synth.world import synthesize_clip
@@ -30,37 +33,61 @@ def kick_hold(n_clips: int = 9, seed: int = 0, say=print) -> list[dict]:
     from robot.sim import SimulatedG1
     from robot.stepping import StepConfig
 
-    rows = []
-    for index in range(n_clips):
-        started = time.perf_counter()
-        clip = synthesize_clip(seed, index, skills=("kick_ball",), streams="full").clip
-        joints = joints_from_pose(clip.pose_aa, clip.trans)  # (T, 24, 3)
-        reference = Retargeter(fps=clip.fps).retarget_clip(
-            joints, clip.fps, interactions=contact_interactions(joints, clip.scene, clip.fps))
-        sim = SimulatedG1(realtime=False)
-        try:
-            result = track(sim, reference, WholeBodyController(), step_config=StepConfig(free_swings=True))
-        finally:
-            sim.close()
-        row = {"clip": index, "duration_s": round(clip.duration_s, 2), "footsteps": result.footsteps,
-               "swings": result.swings, "falls": result.falls,
-               "fall_at_s": [round(float(e.time_s), 2) for e in result.fall_events],
-               "keypoint_err_cm": round(100 * float(result.keypoint_error_m.mean()), 1),
-               "foot_slip_cm": round(100 * result.foot_slip_m, 1), "wall_s": round(time.perf_counter() - started, 1)}
-        say("  " + ", ".join(f"{k} {v}" for k, v in row.items()))
-        rows.append(row)
-    held = sum(r["falls"] == 0 for r in rows)
-    say(f"held {held}/{len(rows)} kicks (seed {seed}, free swings)")
+    started = time.perf_counter()
+    clip = synthesize_clip(seed, index, skills=("kick_ball",), streams="full").clip
+    joints = joints_from_pose(clip.pose_aa, clip.trans)  # (T, 24, 3)
+    reference = Retargeter(fps=clip.fps).retarget_clip(
+        joints, clip.fps, interactions=contact_interactions(joints, clip.scene, clip.fps))
+    sim = SimulatedG1(realtime=False)
+    try:
+        result = track(sim, reference, WholeBodyController(), step_config=StepConfig(free_swings=free_swings),
+                       max_falls=1)
+    finally:
+        sim.close()
+    return {"seed": seed, "clip": index, "duration_s": round(clip.duration_s, 2), "footsteps": result.footsteps,
+            "swings": result.swings, "fell": result.falls > 0,
+            "fall_at_s": round(float(result.fall_events[0].time_s), 2) if result.falls else None,
+            "keypoint_err_cm": round(100 * float(result.keypoint_error_m.mean()), 1),
+            "foot_slip_cm": round(100 * result.foot_slip_m, 1), "wall_s": round(time.perf_counter() - started, 1)}
+
+
+def kick_hold(n_clips: int = 9, seeds: tuple[int, ...] = (0,), workers: int = 1, free_swings: bool = True,
+              say=print) -> list[dict]:
+    """kick_row for the first n_clips kicks of each seed, on `workers` processes; prints each row and the count."""
+    jobs = [(seed, index, free_swings) for seed in seeds for index in range(n_clips)]
+    how = "free swings" if free_swings else "swings left out"
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            futures = [pool.submit(kick_row, *job) for job in jobs]
+            rows = []
+            for future in futures:
+                rows.append(future.result())
+                say("  " + ", ".join(f"{k} {v}" for k, v in rows[-1].items()))
+    else:
+        rows = []
+        for job in jobs:
+            rows.append(kick_row(*job))
+            say("  " + ", ".join(f"{k} {v}" for k, v in rows[-1].items()))
+    for seed in seeds:
+        mine = [r for r in rows if r["seed"] == seed]
+        say(f"seed {seed}: held {sum(not r['fell'] for r in mine)}/{len(mine)} kicks ({how})")
+    if len(seeds) > 1:
+        say(f"all: held {sum(not r['fell'] for r in rows)}/{len(rows)} kicks")
     return rows
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--clips", type=int, default=9, help="kicks to track (default 9)")
-    parser.add_argument("--seed", type=int, default=0, help="the synthetic world's seed (default 0)")
+    parser.add_argument("--clips", type=int, default=9, help="kicks to track per seed (default 9)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="the synthetic world's seeds (default 0)")
+    parser.add_argument("--workers", type=int, default=1, help="processes tracking kicks side by side (default 1)")
+    parser.add_argument("--no-free-swings", dest="free_swings", action="store_false",
+                        help="walk each kick's approach and landing, leave its swing out")
     parser.add_argument("--out", type=Path, help="also write the rows as JSON here")
     args = parser.parse_args()
-    rows = kick_hold(args.clips, args.seed)
+    if args.clips < 1 or args.workers < 1:
+        parser.error("--clips and --workers must be at least 1")
+    rows = kick_hold(args.clips, tuple(args.seeds), args.workers, args.free_swings)
     if args.out:
         args.out.write_text(json.dumps(rows, indent=1))
         print(f"rows: {args.out}")

@@ -887,7 +887,7 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
           ramp_in_s: float = 0.5, follow_contacts: bool = False, com_xy_from_reference: bool = False,
           on_tick: Callable[[SimulatedG1, float], None] | None = None, progress: bool = False,
           stepping: bool | None = None, step_config=None, settle_s: float = 1.5,
-          arm_share_while_stepping: float = 0.0) -> TrackResult:
+          arm_share_while_stepping: float = 0.0, max_falls: int | None = None) -> TrackResult:
     """Run the closed loop (sim.step(physics_steps_per_tick) per tick, 250 Hz by default)
     over a retargeted `motion`, from the `stand` keyframe.
 
@@ -906,10 +906,13 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
     soles; off by default: the retargeted squat's CoM sits back 6 cm and that tipped the
     robot over backwards), the CoM xy otherwise stays where it stood. The reference is
     blended in from the standing pose over `ramp_in_s`. A fall is counted and recovered by
-    resetting the simulation (the reference, and the walk, start again from there).
+    resetting the simulation (the reference, and the walk, start again from there); with
+    `max_falls` the run stops at that many falls instead (1: at the first).
     on_tick(sim, t_s) runs before each tick (pushes, say)."""
     from robot.stepping import StepConfig, StepSequence
 
+    if max_falls is not None and max_falls < 1:
+        raise ValueError(f"track: max_falls must be at least 1 (or None: reset and go on), got {max_falls}")
     controller = controller or WholeBodyController()
     dt = controller.config.control_dt_s
     sim.reset()
@@ -992,6 +995,9 @@ def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController
                     slip = max(slip, float(np.linalg.norm((soles[side] - controller._planted[side][:3, 3])[:2])))
         if controller.fall is not None:
             events.append(controller.fall)
+            if max_falls is not None and len(events) >= max_falls:
+                log.warning("track: %s; stopping (%d falls)", controller.last_message, len(events))
+                break
             log.warning("track: %s; resetting the simulation", controller.last_message)
             sim.reset()
             state = sim.observe()

@@ -68,10 +68,10 @@ class StepConfig:
     preview_timesteps: int = 48
     path_tolerance_m: float = 0.10  # waypoints keep the walk this close to the reference's stances' path
     max_waypoint_steps: int = 200  # a plan with more footsteps than this is refused
-    free_swings: bool = False  # carry out the reference's kicks and lifts in single support (SwingPlan), their
+    free_swings: bool = True  # carry out the reference's kicks and lifts in single support (SwingPlan), their
     # paths fitted into the envelope below; off: the kick's approach and landing are walked, the swing left out.
-    # Off by default: of the synthetic world's first 9 kicks (seed 0), retargeted, 5 hold with it and 4 fall 1-13
-    # times, in the swing or in the walk after it (the capture point lags in the first double support)
+    # Of the synthetic world's first 24 kicks of seeds 0, 1 and 2, retargeted (bench/kick_hold.py), 65 of 72 hold
+    # with it (7 fall in the swing or just after landing: the standing side's pelvis drops); off, 72 of 72
     swing_shift_s: float = 1.5  # a free swing's balance shift onto the standing foot (and back); the last third holds
     swing_slowdown: float = 1.0  # a free swing plays the reference's path this much slower
     # a free swing's path is fitted into the envelope the G1 was seen to hold on one foot (the balance ladder's
@@ -81,11 +81,17 @@ class StepConfig:
     swing_back_max_m: float = 0.10
     swing_height_max_m: float = 0.12
     swing_min_s: float = 1.0
+    # a walk phase (the walk to a swing's stance, or to the reference's last) whose goal stances are all this close
+    # to where the feet stand is not stepped: after a kick the feet land 2-4 cm and a few degrees off the
+    # reference's last stance, and the two squaring-up steps fell in 27 of the first 48 synthetic kicks (seeds 0, 1)
+    stance_tolerance_m: float = 0.05
+    stance_tolerance_deg: float = 10.0
 
     def __post_init__(self):
         positive = ("single_support_s", "double_support_ratio", "start_end_double_support_ratio", "foot_height_m",
                     "max_step_forward_m", "max_step_backward_m", "max_step_side_m", "max_turn_rad",
-                    "sole_length_m", "sole_width_m", "path_tolerance_m")
+                    "sole_length_m", "sole_width_m", "path_tolerance_m", "stance_tolerance_m",
+                    "stance_tolerance_deg")
         bad = {n: getattr(self, n) for n in positive if not (math.isfinite(getattr(self, n)) and getattr(self, n) > 0)}
         if bad:
             raise ValueError(f"StepConfig: these must be positive finite numbers: {bad}")
@@ -373,8 +379,10 @@ class SwingPlan:
         [shift_s, + swing_s)    the swinging sole follows the reference's, seen from the reference's
                                 standing sole and put on the robot's standing sole
         then                    the plan has it down (the controller reaches for the floor and
-                                switches the contact on at touchdown); over back_s the balance
-                                slides back to the middle of the feet
+                                switches the contact on at touchdown); the balance slides back to
+                                the middle of the feet over the first two thirds of back_s and
+                                holds there (the CoM was still moving 8 cm/s sideways at the end
+                                of a slide over all of it, and the walk after is planned from rest)
 
     T_stand / T_swing_land: the robot's standing sole and where the swinging one should land;
     ref_soles (n, 4, 4): the reference's swinging sole from lift to land, in the frame of the
@@ -425,7 +433,7 @@ class SwingPlan:
             v = (self._swing_sole(u + 0.01)[:3, 3] - self._swing_sole(u - 0.01)[:3, 3]) / 0.02
             down = False
         else:  # landed (or reaching for the floor), sliding back
-            a = _smoothstep((u - self.swing_s) / self.back_s)
+            a = _smoothstep(1.5 * (u - self.swing_s) / self.back_s)
             balance = (1 - a) * stand_xy + a * end_mid
             swing, v, down = self.T_land, np.zeros(3), True
         soles = [None, None]
@@ -541,10 +549,10 @@ class StepSequence:
     the robot's feet and CoM are when the previous ends: walks (WalkPlan, to where the
     reference's feet land) and free swings (SwingPlan, the reference's kicks and lifts).
 
-    Without free swings (or with StepConfig.free_swings off, the default): one walk through
+    Without free swings (none in the reference, or StepConfig.free_swings off): one walk through
     `waypoints_from_soles` (none when the reference does not step). With them: per swing, a walk to the reference's stance at lift-off,
     then the swing; at the end a walk to the reference's last stance. A walk with nothing
-    to step is skipped. soles (T, 2, 4, 4), contacts (T, 2): the reference's, in the
+    to step, or to stances within StepConfig's stance tolerance, is skipped. soles (T, 2, 4, 4), contacts (T, 2): the reference's, in the
     simulator's world; fps its frame rate."""
 
     def __init__(self, soles: np.ndarray, contacts: np.ndarray, fps: float, config: StepConfig = StepConfig()):
@@ -610,10 +618,23 @@ class StepSequence:
         self._finished = t_s - self._t0 >= self._plan.duration_s
         return self._plan.targets(t_s - self._t0)
 
+    def _within_tolerance(self, measured: list[np.ndarray], goals: Sequence[Pair]) -> bool:
+        """Whether every goal stance, taken at the feet's spacing as plan_walk takes it, is within
+        the config's stance tolerance of the measured soles."""
+        spacing = float(np.linalg.norm(measured[0][:2, 3] - measured[1][:2, 3]))
+        for goal in goals:
+            move, turn = _pair_change((measured[0], measured[1]),
+                                      side_by_side(flatten_sole(goal[0]), flatten_sole(goal[1]), spacing))
+            if move > self.config.stance_tolerance_m or turn > math.radians(self.config.stance_tolerance_deg):
+                return False
+        return True
+
     def _plan_phase(self, phase, controller):
         kind, what = phase
         measured = [flatten_sole(controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES]
         if kind == "walk":
+            if self._within_tolerance(measured, what):
+                return None  # close enough: no steps
             try:
                 plan = plan_walk(measured[0], measured[1], controller.robot.com_world(), what, self.config,
                                  q_robot=controller.robot.state.q)

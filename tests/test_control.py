@@ -143,6 +143,21 @@ def test_fall_detection_fires_on_a_large_push(sim, controller):
     assert np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= controller.torque_limits_nm)
 
 
+def test_track_stops_at_max_falls_instead_of_resetting(sim, controller):
+    """track(max_falls=1) ends the run at the first fall (bench/kick_hold.py counts kicks this way);
+    without it a fall is reset and the run goes on to the reference's end."""
+    def push(sim_, t_s):
+        sim_.data.xfrc_applied[sim_._base_body, :3] = (0.0, 600.0, 0.0) if 0.5 <= t_s < 0.7 else (0.0, 0.0, 0.0)
+
+    motion = stand_motion(sim, 4.0)
+    stopped = track(sim, motion, controller, ramp_in_s=0.0, on_tick=push, max_falls=1)
+    assert stopped.falls == 1 and stopped.time_s[-1] < 3.0
+    went_on = track(sim, motion, controller, ramp_in_s=0.0, on_tick=push)
+    assert went_on.falls == 1 and went_on.time_s[-1] > 3.9
+    sim.data.xfrc_applied[:] = 0.0
+    with pytest.raises(ValueError, match="max_falls"):
+        track(sim, motion, controller, max_falls=0)
+
 def test_trunk_tilt_is_the_pelvis_z_axis_from_vertical():
     for angle_deg, axis in ((0.0, (1, 0, 0)), (30.0, (1, 0, 0)), (75.0, (0.6, 0.8, 0)), (120.0, (0, 1, 0))):
         half = np.radians(angle_deg) / 2

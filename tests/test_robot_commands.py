@@ -1,6 +1,7 @@
 """egoprimo robot retarget: a real clip on disk -> the real placo retargeter -> a 36-column CSV read back."""
 
 import numpy as np
+import pytest
 
 from app.cli import EXIT_BAD_INPUT, main
 from engine.data.clip import Clip, write_clip
@@ -96,3 +97,19 @@ def test_track_runs_the_controller_and_reports_falls(tmp_path, capsys):
     while cap.read()[0]:
         n += 1
     assert n == 30
+
+
+@pytest.mark.slow
+def test_track_swings_a_synthetic_kick_on_one_foot(tmp_path, capsys):
+    """A kick of the synthetic world (the right foot, the ball 0.7 m ahead) on disk, tracked:
+    the approach walked, the kick swung on one foot (its path fitted into the envelope the
+    robot holds), and no fall."""
+    from engine.synth.world import synthesize_clip
+
+    clip = write_clip(synthesize_clip(0, 1, skills=("kick_ball",), streams="full").clip, tmp_path / "kick.npz")
+    assert main(["robot", "track", str(clip), "--headless"]) == 0
+    out = capsys.readouterr().out
+    assert "kicks are swung on one foot" in out and "free swings: 1" in out
+    assert "falls: 0" in out and " 0 PD fallbacks" in out
+    steps = int(out.split("stepping: ")[1].split(" footsteps")[0])
+    assert steps >= 4

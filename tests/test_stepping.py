@@ -175,8 +175,8 @@ def test_free_swings_are_the_high_single_support_swings():
     lifted = soles.copy()
     lifted[3:7, 0, 2, 3] = 0.15  # the left foot rises 15 cm while in the air (frames 3-6)
     assert free_swings(lifted, contacts) == [Swing("left", 3, 7)]
-    assert StepSequence(lifted, contacts, 30.0).swings == []  # off by default
-    assert StepSequence(lifted, contacts, 30.0, StepConfig(free_swings=True)).swings == [Swing("left", 3, 7)]
+    assert StepSequence(lifted, contacts, 30.0).swings == [Swing("left", 3, 7)]  # on by default
+    assert StepSequence(lifted, contacts, 30.0, StepConfig(free_swings=False)).swings == []
 
 
 def _standing_robot(config=None):
@@ -189,27 +189,22 @@ def _standing_robot(config=None):
 
 
 
-@pytest.mark.slow
-def test_a_retargeted_synthetic_kick_is_swung_in_single_support():
-    """A kick of the synthetic world (the right foot, the ball 0.7 m ahead), retargeted and
-    tracked with free swings: the approach walked, the kick swung on one foot (its path
-    fitted into the envelope the robot holds), the last stance walked, and no fall."""
-    from engine.skeleton import joints_from_pose
-    from engine.synth.world import synthesize_clip
-    from robot.interactions import contact_interactions
-    from robot.retarget import Retargeter
-
-    clip = synthesize_clip(0, 1, skills=("kick_ball",), streams="full").clip
-    joints = joints_from_pose(clip.pose_aa, clip.trans)
-    reference = Retargeter(fps=clip.fps).retarget_clip(
-        joints, clip.fps, interactions=contact_interactions(joints, clip.scene, clip.fps))
-    sim = SimulatedG1(realtime=False)
+@pytest.mark.parametrize("dx_m,turn_deg,steps", [(0.03, 0.0, False), (0.0, 8.0, False), (0.08, 0.0, True),
+                                                 (0.0, 15.0, True)])
+def test_a_walk_to_a_stance_within_the_tolerance_is_not_stepped(dx_m, turn_deg, steps):
+    """StepConfig.stance_tolerance_m / _deg (5 cm, 10 deg): a reference that shuffles its feet less
+    than that is stood through; one that moves them more is stepped."""
+    sim, ctrl, left, right = _standing_robot()
     try:
-        result = track(sim, reference, WholeBodyController(), step_config=StepConfig(free_swings=True))
+        mid = 0.5 * (left[:3, 3] + right[:3, 3])
+        soles, contacts = stepping_reference([(mid[0], mid[1], 0.0), (mid[0] + dx_m, mid[1], turn_deg)])
+        sequence = StepSequence(soles, contacts, 30.0)
+        assert sequence.active
+        targets = sequence.targets(0.0, ctrl)
+        assert (targets is not None) == steps and (sequence.footsteps >= 2) == steps
+        assert sequence.done != steps
     finally:
         sim.close()
-    assert result.swings == 1 and result.footsteps >= 4
-    assert result.falls == 0 and result.pd_fallbacks == 0, result.row()
 
 @pytest.mark.slow
 def test_a_slow_free_swing_lifts_a_foot_20_cm_in_single_support():

@@ -71,7 +71,7 @@ class StepConfig:
     free_swings: bool = True  # carry out the reference's kicks and lifts in single support (SwingPlan), their
     # paths fitted into the envelope below; off: the kick's approach and landing are walked, the swing left out.
     # Of the synthetic world's first 24 kicks of seeds 0, 1 and 2, retargeted (bench/kick_hold.py), 65 of 72 hold
-    # with it (7 fall in the swing or just after landing: the standing side's pelvis drops); off, 72 of 72
+    # with it (7 fall in the swing or just after landing, the pelvis rolling toward the swinging foot); off, 72
     swing_shift_s: float = 1.5  # a free swing's balance shift onto the standing foot (and back); the last third holds
     swing_slowdown: float = 1.0  # a free swing plays the reference's path this much slower
     # a free swing's path is fitted into the envelope the G1 was seen to hold on one foot (the balance ladder's

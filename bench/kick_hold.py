@@ -19,6 +19,7 @@ import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 
 
@@ -56,18 +57,11 @@ def kick_hold(n_clips: int = 9, seeds: tuple[int, ...] = (0,), workers: int = 1,
     """kick_row for the first n_clips kicks of each seed, on `workers` processes; prints each row and the count."""
     jobs = [(seed, index, free_swings) for seed in seeds for index in range(n_clips)]
     how = "free swings" if free_swings else "swings left out"
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            futures = [pool.submit(kick_row, *job) for job in jobs]
-            rows = []
-            for future in futures:
-                rows.append(future.result())
-                say("  " + ", ".join(f"{k} {v}" for k, v in rows[-1].items()))
-    else:
-        rows = []
-        for job in jobs:
-            rows.append(kick_row(*job))
-            say("  " + ", ".join(f"{k} {v}" for k, v in rows[-1].items()))
+    rows = []
+    with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        for row in (pool.map if pool else map)(kick_row, *zip(*jobs)):  # in the jobs' order
+            rows.append(row)
+            say("  " + ", ".join(f"{k} {v}" for k, v in row.items()))
     for seed in seeds:
         mine = [r for r in rows if r["seed"] == seed]
         say(f"seed {seed}: held {sum(not r['fell'] for r in mine)}/{len(mine)} kicks ({how})")

@@ -71,7 +71,7 @@ class StepConfig:
     free_swings: bool = True  # carry out the reference's kicks and lifts in single support (SwingPlan), their
     # paths fitted into the envelope below; off: the kick's approach and landing are walked, the swing left out.
     # Of the synthetic world's first 24 kicks of seeds 0, 1 and 2, retargeted (bench/kick_hold.py), 65 of 72 hold
-    # with it (7 fall in the swing or just after landing, the pelvis rolling toward the swinging foot); off, 72
+    # with it (7 fall in the swing or just after landing, the pelvis rolling toward the swinging foot); off, all 72
     swing_shift_s: float = 1.5  # a free swing's balance shift onto the standing foot (and back); the last third holds
     swing_slowdown: float = 1.0  # a free swing plays the reference's path this much slower
     # a free swing's path is fitted into the envelope the G1 was seen to hold on one foot (the balance ladder's
@@ -83,7 +83,8 @@ class StepConfig:
     swing_min_s: float = 1.0
     # a walk phase (the walk to a swing's stance, or to the reference's last) whose goal stances are all this close
     # to where the feet stand is not stepped: after a kick the feet land 2-4 cm and a few degrees off the
-    # reference's last stance, and the two squaring-up steps fell in 27 of the first 48 synthetic kicks (seeds 0, 1)
+    # reference's last stance, and with the two squaring-up steps 21 of the first 48 synthetic kicks (seeds 0, 1)
+    # held, without them 44
     stance_tolerance_m: float = 0.05
     stance_tolerance_deg: float = 10.0
 
@@ -549,11 +550,12 @@ class StepSequence:
     the robot's feet and CoM are when the previous ends: walks (WalkPlan, to where the
     reference's feet land) and free swings (SwingPlan, the reference's kicks and lifts).
 
-    Without free swings (none in the reference, or StepConfig.free_swings off): one walk through
-    `waypoints_from_soles` (none when the reference does not step). With them: per swing, a walk to the reference's stance at lift-off,
-    then the swing; at the end a walk to the reference's last stance. A walk with nothing
-    to step, or to stances within StepConfig's stance tolerance, is skipped. soles (T, 2, 4, 4), contacts (T, 2): the reference's, in the
-    simulator's world; fps its frame rate."""
+    Without free swings (none in the reference, or StepConfig.free_swings off): one walk
+    through `waypoints_from_soles` (none when the reference does not step). With them: per
+    swing, a walk to the reference's stance at lift-off, then the swing; at the end a walk to
+    the reference's last stance. A walk with nothing to step, or only to stances within
+    StepConfig's stance tolerance, is skipped. soles (T, 2, 4, 4), contacts (T, 2): the
+    reference's, in the simulator's world; fps its frame rate."""
 
     def __init__(self, soles: np.ndarray, contacts: np.ndarray, fps: float, config: StepConfig = StepConfig()):
         self.config = config

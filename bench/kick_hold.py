@@ -1,6 +1,6 @@
-"""How many of the synthetic world's kicks the G1 holds (issue 7's open case).
+"""How many of the synthetic world's kicks the G1 holds (issue 7).
 
-The first --clips kicks of the synthetic world (seed --seed, skill kick_ball: walk up to a
+The first --clips kicks of the synthetic world (each of --seeds, skill kick_ball: walk up to a
 ball, kick it with one foot, walk on) are retargeted with their ball contacts and tracked
 in the simulator by the whole-body controller with free swings (robot.stepping,
 StepConfig.free_swings, the default): the walk-up stepped, the kick swung in single support

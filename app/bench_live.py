@@ -35,7 +35,7 @@ def total_rss_mb(session) -> float:
 
 
 @contextlib.contextmanager
-def live_app_session():
+def live_app_session(source: str = "sim"):
     """The live app as `egoprimo run` starts it (the model in its own process), closed on exit."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
@@ -43,7 +43,8 @@ def live_app_session():
     from engine.model_process import ModelProcess
 
     limit_malloc_arenas()  # as `egoprimo run` does, before the model's process starts
-    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), say=lambda text: None)
+    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), source=source,
+                          say=lambda text: None)
     session.start()
     try:
         yield session

@@ -4,12 +4,15 @@ headless Chromium keeps the browser view open. Reports the Zenoh prompt-to-motio
 (the prompt put -> the first `motion` message for it received, wall clock) first without a
 browser, then the view's scene update rate with the browser connected, with the latency and
 the session's real-time factor meanwhile (here the browser renders WebGL in software on the
-same 2 cores as everything else).
+same 2 cores as everything else). Without a Chromium on the machine the browser half is
+skipped with one line saying why (its figures are left out), unless
+EGOPRIMO_REQUIRE_BROWSER=1 (CI), where a missing browser is an error.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import socket
 import threading
 import time
@@ -84,13 +87,18 @@ def bench_remote(duration_s: float = 60.0, every_s: float = 4.0, say=print, sess
             time.sleep(0.01)
         return latencies, rates, rtfs
 
+    browser_missing = browser_skip_reason()
+    watched = rates = rtf_watched = None
     try:
         alone, _, rtf_alone = send_prompts(duration_s / 2)  # no browser: what Zenoh itself costs
-        with HeadlessBrowser() as browser:
-            browser.open(view.url)
-            browser.wait_for("document.body && document.body.innerText.includes('Egocentric camera')",
-                             timeout_s=120, what="the browser view")
-            watched, rates, rtf_watched = send_prompts(duration_s / 2)
+        if browser_missing:
+            say(f"  skipped the browser half: {browser_missing}")
+        else:
+            with HeadlessBrowser() as browser:
+                browser.open(view.url)
+                browser.wait_for("document.body && document.body.innerText.includes('Egocentric camera')",
+                                 timeout_s=120, what="the browser view")
+                watched, rates, rtf_watched = send_prompts(duration_s / 2)
     finally:
         subscriber.undeclare()
         client.close()
@@ -101,13 +109,28 @@ def bench_remote(duration_s: float = 60.0, every_s: float = 4.0, say=print, sess
         return 1e3 * np.array(latencies) if latencies else np.array([np.nan])
 
     median = lambda values: float(np.nanmedian(values)) if len(values) else float("nan")  # noqa: E731
-    return {"zenoh_prompt_to_motion_ms_median": float(np.median(ms(alone))),
-            "zenoh_prompt_to_motion_ms_max": float(ms(alone).max()),
-            "zenoh_prompts_answered": float(len(alone)),
-            "live_rtf_median_zenoh_no_browser": median(rtf_alone),
-            "view_updates_per_s_median_browser_connected": median(rates),
-            "zenoh_prompt_to_motion_ms_median_browser_connected": float(np.median(ms(watched))),
-            "live_rtf_median_browser_connected": median(rtf_watched)}
+    results = {"zenoh_prompt_to_motion_ms_median": float(np.median(ms(alone))),
+               "zenoh_prompt_to_motion_ms_max": float(ms(alone).max()),
+               "zenoh_prompts_answered": float(len(alone)),
+               "live_rtf_median_zenoh_no_browser": median(rtf_alone)}
+    if watched is not None:
+        results.update({"view_updates_per_s_median_browser_connected": median(rates),
+                        "zenoh_prompt_to_motion_ms_median_browser_connected": float(np.median(ms(watched))),
+                        "live_rtf_median_browser_connected": median(rtf_watched)})
+    return results
+
+
+def browser_skip_reason() -> str:
+    """Why the browser half cannot run here ("" when it can): no Chromium on this machine.
+    With EGOPRIMO_REQUIRE_BROWSER=1 (CI) a missing Chromium is an error, not a skip."""
+    from app.headless_browser import BrowserError, find_chromium
+
+    if find_chromium() is not None:
+        return ""
+    if os.environ.get("EGOPRIMO_REQUIRE_BROWSER") == "1":
+        raise BrowserError("no Chromium found and EGOPRIMO_REQUIRE_BROWSER=1: apt-get install chromium, or set "
+                           "EGOPRIMO_CHROMIUM")
+    return "no Chromium on this machine (apt-get install chromium, or set EGOPRIMO_CHROMIUM, to measure the view)"
 
 
 if __name__ == "__main__":

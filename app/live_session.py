@@ -1,6 +1,13 @@
 """One live session: the simulated G1, its head camera, the streaming engine and the
 commands that steer them. The REPL, scripted runs (and the Zenoh bridge and the browser
-view) all drive a session through `LiveSession.handle(line)`.
+view) all drive a session through `LiveSession.handle(line, origin)`.
+
+Where a line comes from decides what it may do: the terminal (the REPL, a script, stdin)
+may do everything; a line from the network (`zenoh`, `browser`) names no file path
+(`/record start` takes at most a bare file name, written inside `recordings_dir` under a
+new name when that one is taken), cannot /quit, and asks for at most NETWORK_MAX_STEPS
+sampler steps. Everything the session prints is stripped of control characters first, so
+no payload can write escape sequences to the user's terminal.
 
 Threads: the control loop (`control`: physics, the QP, the head camera at `camera_fps`,
 the clock) runs on its own thread, paced to the wall clock; the engine's `planner` and
@@ -15,7 +22,9 @@ from __future__ import annotations
 import logging
 import math
 import os
+import re
 import threading
+import unicodedata
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -37,13 +46,35 @@ HELP = {
     "/help": "this list",
     "/mode generate|mimic": "prompt-driven generation, or mimicking an egocentric stream",
     "/source": "where the egocentric input comes from (set with `egoprimo run --source ...`)",
-    "/record start [F.mcap]|stop": "record the session to MCAP",
+    "/record start [F.mcap]|stop": "record the session to MCAP (default: recordings/egoprimo-DATE-TIME.mcap)",
     "/stop": "hold the pose now (until the next prompt)",
     "/reset": "reset the simulation and the engine (back to the idle prompt)",
     "/status": "mode, prompt, real-time factor, re-plan latency, falls",
-    "/steps N": "sampler steps per re-plan (1-100; default 5)",
+    "/steps N": "sampler steps per re-plan (1-100, 1-16 over the network; default 5)",
     "/quit": "end the session",
 }
+
+
+ORIGINS = ("terminal", "zenoh", "browser")  # where a line came from: the terminal, or the network
+_SAID_AS = {"terminal": "the terminal", "zenoh": "Zenoh", "browser": "the browser view"}
+NETWORK_MAX_STEPS = 16  # a re-plan at 16 steps takes ~0.6 s on a laptop CPU; at 100, 3.5-4 s
+_BARE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+
+def terminal_safe(text: str) -> str:
+    """text with its control characters (ESC, BEL, CR, ...) shown as \\xNN escapes; newlines kept."""
+    return "".join(c if c == "\n" or unicodedata.category(c)[0] != "C" else c.encode("unicode_escape").decode()
+                   for c in str(text))
+
+
+def free_recording_path(folder: Path, name: str) -> Path:
+    """folder/name, or folder/stem-2.mcap, -3, ... when that is taken: a recording never overwrites another."""
+    path = Path(folder) / name
+    k = 2
+    while path.exists():
+        path = Path(folder) / f"{Path(name).stem}-{k}{Path(name).suffix}"
+        k += 1
+    return path
 
 
 MIMIC_NEEDS_A_WEARER = ("mimic follows a wearer's egocentric stream: start with `egoprimo run --mode mimic "
@@ -78,6 +109,7 @@ class SessionConfig:
     # the clock waits for every re-plan it starts (and does not keep to the wall clock): a seeded
     # session then moves exactly the same way whatever the timing of its threads (tests, benches)
     lockstep: bool = False
+    recordings_dir: Path = Path("recordings")  # `/record start [NAME]` without a path writes here
 
 
 @dataclass(frozen=True)
@@ -128,7 +160,10 @@ class LiveSession:
             model.close()
             raise
         self.source = str(self.source_spec)
-        self.say = say or (lambda text: log.info(text))
+        said = say or (lambda text: log.info(text))
+        self.say = lambda text: said(terminal_safe(text))
+        self.error_listeners: list[Callable[[str], None]] = []  # the Zenoh bridge: session errors go out
+        self.dropped_inputs: dict[str, int] = {}  # network inputs dropped unread, per key (the bridge counts)
         # CPU rendering (Mesa llvmpipe) spreads each head-camera frame over every core, under
         # the model's; one render thread keeps it on the control loop's core (an explicit setting wins)
         os.environ.setdefault("LP_NUM_THREADS", "1")
@@ -146,6 +181,7 @@ class LiveSession:
         self._thread: threading.Thread | None = None
         self._failed: BaseException | None = None
         self._reset_requested = threading.Event()
+        self._release_requested = threading.Event()
         self._ticks: deque[tuple[float, float]] = deque(maxlen=2000)  # (wall s, clock s)
         self._next_camera_s = 0.0
         self._next_record_s = 0.0
@@ -154,6 +190,7 @@ class LiveSession:
         self.latest_ego: tuple[float, np.ndarray] | None = None  # (time s, (H, W, 3) uint8) the last ego frame
         self.ticks = 0
         self.walk_warned = False
+        self._hold_reported = False
 
     # -- life cycle
     def start(self, threaded: bool = True) -> None:
@@ -213,13 +250,16 @@ class LiveSession:
         return self.clock_s >= clock_s
 
     # -- commands
-    def handle(self, line: str) -> Answer:
-        """A prompt or a slash command, as typed; never raises for bad input."""
+    def handle(self, line: str, origin: str = "terminal") -> Answer:
+        """A prompt or a slash command, as typed, from `origin` (one of ORIGINS: what it may do
+        is in the module doc); never raises for bad input."""
+        if origin not in ORIGINS:
+            raise CommandError(f"unknown origin {origin!r}; the origins are {', '.join(ORIGINS)}")
         if not isinstance(line, str):
             return Answer(f"expected text, got {type(line).__name__}", ok=False)
         text = line.strip()
         try:
-            answer = self._command(text) if text.startswith("/") else self._prompt(text)
+            answer = self._command(text, origin) if text.startswith("/") else self._prompt(text)
         except (CommandError, StreamError) as error:
             answer = Answer(str(error), ok=False)
         if self.recorder is not None:
@@ -228,16 +268,20 @@ class LiveSession:
 
     def _prompt(self, text: str) -> Answer:
         cleaned = self.engine.prompt(text)
+        self._release_requested.set()  # a robot held after a bad reference moves again (on the control thread)
         return Answer(f"prompt: {cleaned!r} (re-planning now)")
 
-    def _command(self, text: str) -> Answer:
+    def _command(self, text: str, origin: str = "terminal") -> Answer:
         verb, _, arg = text.partition(" ")
         arg = arg.strip()
+        network, who = origin != "terminal", _SAID_AS[origin]
         if verb == "/help":
             width = max(len(k) for k in HELP)
             return Answer("\n".join(f"{k.ljust(width)}  {v}" for k, v in HELP.items())
                           + "\nanything else is a prompt, e.g. 'wave your right hand'")
         if verb == "/quit":
+            if network:
+                raise CommandError(f"/quit is the terminal's: {who} cannot end the session")
             return Answer("bye", quit=True)
         if verb == "/stop":
             self.engine.hold()
@@ -248,10 +292,14 @@ class LiveSession:
         if verb == "/status":
             return Answer(self.status_line())
         if verb == "/steps":
+            most = NETWORK_MAX_STEPS if network else 100
             try:
                 steps = int(arg)
             except ValueError:
-                raise CommandError(f"/steps takes an integer from 1 to 100, got {arg!r}") from None
+                raise CommandError(f"/steps takes an integer from 1 to {most}, got {arg[:40]!r}") from None
+            if network and steps > most:
+                raise CommandError(f"/steps from {who} takes at most {most} (each step costs every re-plan ~40 ms "
+                                   f"here), got {steps}; the terminal may ask for up to 100")
             return Answer(f"sampler steps: {self.engine.set_steps(steps)}")
         if verb == "/mode":
             if not arg:
@@ -273,24 +321,37 @@ class LiveSession:
             return Answer(f"source: {self.source} ({head}; {self.feeder.frames_pushed} frames in, "
                           f"pass {self.feeder.passes + 1})")
         if verb == "/record":
-            return self._record(arg)
-        raise CommandError(f"unknown command {verb!r}; /help lists the commands")
+            return self._record(arg, origin)
+        raise CommandError(f"unknown command {verb[:40]!r}; /help lists the commands")
 
-    def _record(self, arg: str) -> Answer:
+    def _record(self, arg: str, origin: str = "terminal") -> Answer:
         action, _, path = arg.partition(" ")
         if action == "start":
             if self.recorder is not None:
-                raise CommandError(f"already recording to {self.recorder.path}; /record stop first")
-            target = Path(path.strip() or time.strftime("egoprimo-%Y%m%d-%H%M%S.mcap"))
-            self.start_recording(target)
-            return Answer(f"recording to {self.recorder.path}")
+                raise CommandError(f"already recording to {self.recorder.path.name}; /record stop first")
+            self.start_recording(self._recording_target(path.strip(), origin))
+            shown = self.recorder.path if origin == "terminal" else self.recorder.path.name
+            return Answer(f"recording to {shown}")
         if action == "stop":
             if self.recorder is None:
                 raise CommandError("not recording; /record start [F.mcap] starts")
-            path = self.recorder.path
+            path = self.recorder.path if origin == "terminal" else self.recorder.path.name
             self.stop_recording()
             return Answer(f"recording closed: {path}")
-        raise CommandError(f"/record takes start [F.mcap] or stop, got {arg!r}")
+        raise CommandError(f"/record takes start [F.mcap] or stop, got {arg[:40]!r}")
+
+    def _recording_target(self, path: str, origin: str) -> Path:
+        """Where `/record start [path]` writes. The terminal names any path (or none: a dated name in
+        recordings_dir); the network names at most a bare file name, in recordings_dir, never a taken one."""
+        if origin == "terminal" and path:
+            return Path(path)
+        name = path or time.strftime("egoprimo-%Y%m%d-%H%M%S.mcap")
+        if not name.endswith(".mcap"):
+            name += ".mcap"
+        if not _BARE_NAME.fullmatch(name) or ".." in name:
+            raise CommandError(f"/record start from {_SAID_AS[origin]} takes a bare file name (letters, digits, . _ -; it is "
+                               f"written in the recordings folder), got {path[:60]!r}")
+        return free_recording_path(self.config.recordings_dir, name)
 
     def start_recording(self, path: Path) -> None:
         from app.recording import SessionRecorder
@@ -327,7 +388,21 @@ class LiveSession:
             parts.append(f"errors {s.errors}")
         if self.recorder is not None:
             parts.append(f"recording {self.recorder.path.name}")
+        if self.tracker.held_reason:
+            parts.append(f"robot held: {self.tracker.held_reason[:80]} (a prompt moves on)")
+        dropped = sum(self.dropped_inputs.values())
+        if dropped:
+            parts.append(f"inputs dropped {dropped}")
         return " | ".join(parts)
+
+    def report_error(self, message: str) -> None:
+        """A session error the user must see: printed, and sent to the error listeners (Zenoh)."""
+        self.say(message)
+        for listener in list(self.error_listeners):
+            try:
+                listener(message)
+            except Exception as error:
+                log.warning("an error listener failed: %s", error)
 
     # -- an egocentric stream pushed from outside (--source zenoh)
     def push_ego_frame(self, image: np.ndarray) -> float:
@@ -336,7 +411,7 @@ class LiveSession:
         not an image, CommandError if this session reads another source."""
         from app.sources import square
 
-        self._check_pushed_source("frames")
+        self.check_pushed_source("frames")
         image = np.asarray(image)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or min(image.shape[:2]) < 8:
             raise StreamError(f"an egocentric frame is (H, W, 3) uint8 RGB, at least 8 x 8, got {image.shape} "
@@ -350,16 +425,26 @@ class LiveSession:
 
     def push_ego_pose(self, pose7: np.ndarray) -> float:
         """The egocentric camera's pose now (position m + quat wxyz, world, z up); its time (s)."""
-        self._check_pushed_source("head poses")
+        self.check_pushed_source("head poses")
         t = self.clock_s
         self.engine.ego.push_head(t, pose7)
         self.pushed_poses += 1
         return t
 
-    def _check_pushed_source(self, what: str) -> None:
+    def check_pushed_source(self, what: str) -> None:
         if self.source_spec.kind != "zenoh":
             raise CommandError(f"this session's egocentric source is {self.source}; it takes {what} from outside "
                                "only when started with `egoprimo run --source zenoh`")
+
+    def _report_hold(self) -> None:
+        """The tracker refused the reference and holds the pose (robot.live): the engine holds
+        too (no re-plan until a prompt), and the user hears why, once per hold."""
+        if self.tracker.held_reason and not self._hold_reported:
+            self._hold_reported = True
+            self.engine.hold()
+            self.report_error(f"the robot holds its pose: {self.tracker.held_reason} (a prompt moves on)")
+        elif not self.tracker.held_reason:
+            self._hold_reported = False
 
     def _frame(self, t: float, fallen: bool) -> LiveFrame:
         data, state = self.sim.data, self.sim.observe()  # observe() returns copies already
@@ -394,6 +479,10 @@ class LiveSession:
             self.tracker.reset(self.engine.joints_at)
             self._next_camera_s = self.clock_s
             self.say("reset: standing, idle prompt")
+            self._report_hold()
+        if self._release_requested.is_set():
+            self._release_requested.clear()
+            self.tracker.release(self.engine.joints_at)
         t = self.clock_s
         self.engine.advance(t)
         if self.config.lockstep:
@@ -412,9 +501,11 @@ class LiveSession:
         report = self.tracker.tick(self.engine.joints_at)
         self.ticks += 1
         self._ticks.append((time.perf_counter(), self.clock_s))
+        self._report_hold()
         if report.fell is not None:
             self.say(f"fall at t={report.fell.time_s:.1f} s ({report.fell.reason}); the robot restarts standing")
             self.tracker.reset(self.engine.joints_at)
+            self._report_hold()
         if t >= self._next_frame_s - 1e-9 or report.fell is not None:
             self.latest_frame = self._frame(t, fallen=report.fell is not None)
             self._next_frame_s = max(self._next_frame_s + 1.0 / FRAME_FPS, t - 0.1)

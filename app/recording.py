@@ -10,10 +10,19 @@
 | /ego/image      | foxglove.CompressedImage    | 10 Hz    | the head camera, JPEG                              |
 | /ego/pose       | foxglove.PoseInFrame        | 10 Hz    | the head camera pose (world, OpenCV axes)          |
 
-Messages are written unchunked and the file is flushed every `flush_every_s` (0.5 s), so
-a run killed mid-recording (even by SIGKILL) leaves a file readable up to its last flush;
-`close()` (Ctrl-C, /record stop, the end of a run) writes the summary. Log times are the
-session clock (simulated seconds) in nanoseconds.
+On disk: magic, Header, the Schemas and Channels, then the Messages unchunked, in write
+order. The recorder holds new records in memory and every `flush_every_s` (0.5 s of wall
+time) appends them to the file in one write() together with an open tail (DataEnd, a
+Footer with no summary, magic), then steps back so the next flush overwrites that tail. So
+the file always ends in a valid MCAP tail: a run killed mid-recording (even by SIGKILL)
+leaves a file that the standard seeking reader (`mcap.reader.make_reader`) reads
+linearly up to its last flush, losing at most the last `flush_every_s` of messages.
+`close()` (Ctrl-C, /record stop, the end of a run) replaces the open tail with the real
+one: DataEnd, the summary (schemas, channels, statistics, summary offsets), Footer, magic.
+`read_recording` tells the two apart (`complete`). What does not survive: a kill inside
+the flush's write() itself (microseconds) can leave a torn tail that only `read_recording`
+reads, and a power loss loses what the OS had not written back (nothing is fsynced).
+Log times are the session clock (simulated seconds) in nanoseconds.
 """
 
 from __future__ import annotations
@@ -82,6 +91,65 @@ def _stamp(t_s: float) -> dict:
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
 
+def _open_tail() -> bytes:
+    """DataEnd + a Footer saying "no summary" + magic: what ends the file between flushes."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import DataEnd, Footer
+    from mcap.writer import MCAP0_MAGIC
+
+    builder = RecordBuilder()
+    DataEnd(data_section_crc=0).write(builder)  # 0: no CRC computed
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(builder)
+    return builder.end() + MCAP0_MAGIC
+
+
+class _TailedFile:
+    """What the mcap Writer writes into: it keeps records in memory until `commit()`, which
+    writes them at the end of the data on disk followed by `tail` in one write() and then
+    steps back over the tail, so the next commit overwrites it and the file never ends
+    mid-record. `tell()` is the offset in the file, as the Writer needs for its summary."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        try:
+            self._file = open(path, "wb", buffering=0)
+        except OSError as error:
+            raise RecordingError(f"cannot write the recording {path}: {error}") from error
+        self._pending = bytearray()
+        self._data_end_bytes = 0  # bytes of records on disk: where the tail starts
+
+    def write(self, data: bytes) -> int:
+        self._pending += data
+        return len(data)
+
+    def tell(self) -> int:
+        return self._data_end_bytes + len(self._pending)
+
+    def flush(self) -> None:
+        """Nothing: only `commit()` touches the file (the Writer calls this from its own flush)."""
+
+    def commit(self, tail: bytes) -> None:
+        if not self._pending:
+            return
+        block = memoryview(bytes(self._pending) + tail)
+        try:
+            self._file.seek(self._data_end_bytes)
+            while block:  # one write() on a regular file; the loop only guards a short write
+                block = block[self._file.write(block):]
+        except OSError as error:
+            raise RecordingError(f"cannot write the recording {self.path}: {error}") from error
+        self._data_end_bytes += len(self._pending)
+        self._pending.clear()
+
+    def close(self) -> None:
+        """Drops a tail left past the data (the Writer's finish() wrote its own) and closes."""
+        try:
+            self._file.truncate(self._data_end_bytes)
+            self._file.close()
+        except OSError as error:
+            raise RecordingError(f"cannot write the recording {self.path}: {error}") from error
+
+
 class SessionRecorder:
     """Writes a session to `path` (see the module doc). Thread-safe enough for one writer
     thread per channel group: every write takes the recorder's lock."""
@@ -96,10 +164,8 @@ class SessionRecorder:
         if self.path.suffix != ".mcap":
             raise RecordingError(f"a recording is an .mcap file, got {self.path}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            self._file = open(self.path, "wb")
-        except OSError as error:
-            raise RecordingError(f"cannot write the recording {self.path}: {error}") from error
+        self._file = _TailedFile(self.path)
+        self._tail = _open_tail()
         self._lock = threading.Lock()
         self._writer = Writer(self._file, use_chunking=False)
         self._writer.start(profile="", library="egoprimo")
@@ -115,6 +181,7 @@ class SessionRecorder:
         self.messages = 0
         self._write("/session", 0.0, {"format": RECORDING_FORMAT, "mode": mode, "source": source,
                                       "started_unix_s": time.time()})
+        self.flush()  # a valid MCAP file from the start
 
     # -- channels
     def command(self, t_s: float, line: str, answer: str, ok: bool) -> None:
@@ -163,20 +230,23 @@ class SessionRecorder:
             self._writer.add_message(self._channels[topic], ns, json.dumps(payload).encode(), ns)
             self.messages += 1
             if time.monotonic() - self._last_flush >= self._flush_every_s:
-                self._file.flush()
+                self._file.commit(self._tail)
                 self._last_flush = time.monotonic()
 
     def flush(self) -> None:
+        """Puts every message written so far in the file, which stays a valid MCAP file."""
         with self._lock:
             if not self._closed:
-                self._file.flush()
+                self._file.commit(self._tail)
+                self._last_flush = time.monotonic()
 
     def close(self) -> None:
         with self._lock:
             if self._closed:
                 return
             self._closed = True
-            self._writer.finish()
+            self._writer.finish()  # DataEnd, summary, Footer, magic: replaces the open tail
+            self._file.commit(b"")
             self._file.close()
 
 
@@ -186,7 +256,7 @@ class SessionRecorder:
 @dataclass
 class Recording:
     """A recording read back: per topic, (log time s, payload) in file order; `complete`
-    is False when the file ends mid-way (a killed run), `problem` says where."""
+    is False for a killed run (the file was never closed, or ends mid-record), `problem` says which."""
 
     path: Path
     messages: dict[str, list[tuple[float, dict]]] = field(default_factory=dict)
@@ -229,8 +299,9 @@ class Recording:
 
 
 def read_recording(path: str | Path) -> Recording:
-    """Every message of a recording, in order; a truncated file is read up to its last whole message."""
-    from mcap.records import Channel, Message
+    """Every message of a recording, in order; a killed run's file is read up to its last flush,
+    a truncated file up to its last whole message."""
+    from mcap.records import Channel, Footer, Message
     from mcap.stream_reader import StreamReader
 
     path = Path(path)
@@ -247,6 +318,10 @@ def read_recording(path: str | Path) -> Recording:
                     payload = json.loads(record.data)
                     recording.messages.setdefault(topics.get(record.channel_id, "?"), []).append(
                         (record.log_time / 1e9, payload))
+                elif isinstance(record, Footer) and record.summary_start == 0:  # the open tail: never closed
+                    recording.complete = False
+                    recording.problem = (f"the recording was not closed (a killed run): read up to its last "
+                                         f"flush, {recording.duration_s:.2f} s")
         except Exception as error:  # a killed run: the file ends inside a record
             if not recording.messages:
                 raise RecordingError(f"{path} is not a readable MCAP recording: {type(error).__name__}: {error}") \

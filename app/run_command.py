@@ -80,6 +80,7 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     if duration is not None and not duration > 0:
         raise EgoPriMoError(f"--duration must be > 0 simulated seconds, got {duration}")
     lines = parse_script(script) if script is not None else None
+    zenoh_settings = _zenoh_settings(zenoh_config)  # a bad --zenoh-config fails before the model loads
     ckpt_dir = checkpoint or shipped_checkpoint_dir()
     print(f"loading {ckpt_dir} in the model's process ...", flush=True)
     limit_malloc_arenas()  # before the model's process starts: it inherits the setting
@@ -93,7 +94,7 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     bridge = view = None
     try:
         session.start()
-        bridge = _start_zenoh(session, robot, zenoh_config, ckpt_dir)
+        bridge = _start_zenoh(session, robot, zenoh_settings, zenoh_config, ckpt_dir)
         if bridge is None and session.source_spec.kind == "zenoh":
             raise EgoPriMoError("--source zenoh takes its frames from the Zenoh bridge, which could not open (above)")
         view = None if headless else _start_view(session, port)
@@ -129,24 +130,29 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     return 130 if interrupted else 0
 
 
-def _start_zenoh(session, robot: str, config_path: Path | None, checkpoint: Path):
-    """The Zenoh bridge (app.zenoh_bridge) on loopback, or the --zenoh-config deployment; a
-    session that cannot open it runs on without it and says why."""
-    from app.zenoh_bridge import DEFAULT_LISTEN, ZenohBridge, default_config
+def _zenoh_settings(config_path: Path | None):
+    """The Zenoh configuration: loopback by default, or --zenoh-config's file (ZenohBridgeError,
+    naming the file and the reason, when it is missing or malformed)."""
+    from app.zenoh_bridge import default_config, load_config
 
+    return default_config() if config_path is None else load_config(config_path)
+
+
+def _start_zenoh(session, robot: str, config, config_path: Path | None, checkpoint: Path):
+    """The Zenoh bridge (app.zenoh_bridge) with `config`. Where the default loopback bridge
+    cannot open (another egoprimo holds its port), the session runs on without it and says
+    why; a --zenoh-config deployment that cannot open ends the run (ZenohBridgeError)."""
+    from app.zenoh_bridge import ZenohBridge, ZenohBridgeError
+
+    bridge = ZenohBridge(session, robot=robot, config=config, checkpoint=str(checkpoint))
     try:
-        if config_path is not None:
-            import zenoh
-
-            config = zenoh.Config.from_file(str(config_path))
-        else:
-            config = default_config()
-        bridge = ZenohBridge(session, robot=robot, config=config, checkpoint=str(checkpoint))
         bridge.start()
-    except Exception as error:  # ZenohBridgeError, or zenoh's own error for a bad config file
+    except ZenohBridgeError as error:
+        if config_path is not None:
+            raise
         print(f"egoprimo: Zenoh is off for this session: {error}", file=sys.stderr, flush=True)
         return None
-    where = f"--zenoh-config {config_path}" if config_path is not None else DEFAULT_LISTEN
+    where = f"--zenoh-config {config_path}: {bridge.endpoints}" if config_path is not None else bridge.endpoints
     print(f"zenoh: prompts on egoprimo/{robot}/prompt, commands on egoprimo/{robot}/cmd ({where})", flush=True)
     return bridge
 

@@ -17,6 +17,10 @@ slider to scrub, Play / Pause, and the commands typed during the session.
 Threads: the control loop only leaves a `LiveFrame` in `session.latest_frame`; the view's
 own thread (`view`) reads the newest one `update_hz` times a second and sends what changed,
 while a browser is connected. Viser sends the messages from its own event loop.
+
+Only the view's own page may connect: a request whose Host or Origin is not the address
+served (another site's page, a DNS-rebinding page) is refused with HTTP 403 and counted in
+`view.refused_connections` (app.origin_guard).
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.origin_guard import OriginGuard, viser_server_with_guard
 from engine.errors import EgoPriMoError
 from engine.skeleton import PARENTS
 
@@ -140,11 +145,9 @@ class SessionScene:
             self.bodies[body].visible = bool(visible)
 
 
-def _serve(host: str, port: int):
-    import viser
-
+def _serve(host: str, port: int, guard: OriginGuard):
     try:
-        server = viser.ViserServer(host=host, port=port, verbose=False)
+        server = viser_server_with_guard(guard, host, port, verbose=False)
     except OSError as error:
         raise ViewError(f"could not serve the browser view on http://{host}:{port}: {error} (another egoprimo? "
                         "pass --port)") from None
@@ -160,6 +163,7 @@ class _ServedPage:
         self.update_hz = float(update_hz)
         self.server = None
         self.scene: SessionScene | None = None
+        self.guard = OriginGuard(host)  # only the view's own page gets in (app.origin_guard)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -167,9 +171,15 @@ class _ServedPage:
     def url(self) -> str:
         return f"http://{self.host}:{self.port}"
 
+    @property
+    def refused_connections(self) -> int:
+        """Requests refused because their Host or Origin is not this view's (another site's page)."""
+        return self.guard.refused
+
     def _serve(self, model) -> None:
-        self.server = _serve(self.host, self.port)
+        self.server = _serve(self.host, self.port, self.guard)
         self.port = self.server.get_port()  # viser moves on to the next free port: say where it is
+        self.guard.port = self.port  # and the page's Host / Origin name that port
         self.scene = SessionScene(self.server, model)
 
     def _run(self, name: str, target) -> None:
@@ -250,7 +260,7 @@ class BrowserView(_ServedPage):
         if not line.strip():
             self.answer.content = "type a prompt first, e.g. *wave your right hand*"
             return
-        answer = self.session.handle(line)
+        answer = self.session.handle(line, origin="browser")  # no file paths, no /quit (app.live_session)
         self.session.say(f"browser > {line.strip()[:120]}: {answer.text.splitlines()[0] if answer.text else ''}")
         self.answer.content = ("" if answer.ok else "**error:** ") + answer.text.replace("\n", "  \n")
 

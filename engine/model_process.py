@@ -164,6 +164,11 @@ class ModelProcess:
     def pid(self) -> int | None:
         return None if self._process is None else self._process.pid
 
+    @property
+    def alive(self) -> bool:
+        """The model's process is running."""
+        return self._process is not None and self._process.is_alive()
+
     def close(self) -> None:
         with self._lock:
             self._closed = True

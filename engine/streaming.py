@@ -63,6 +63,7 @@ from engine.tasks import MOTION_FPS, forecast_frames
 log = logging.getLogger(__name__)
 
 MODES = ("generate", "mimic")
+MAX_HEAD_DISTANCE_M = 100.0  # a head pose farther than this from the origin (any axis) is refused
 
 
 class StreamError(EgoPriMoError, ValueError):
@@ -84,6 +85,8 @@ class StreamConfig:
     replan_every_s: float = 0.5  # re-plan this often (and at once on a new prompt)
     blend_s: float = 0.25  # cross-fade from the old plan to the new (re-plans under the same prompt)
     prompt_blend_s: float = 0.6  # cross-fade into the generation that answers a new prompt
+    # a prompt not followed by another for this long (wall s) cancels a plan in flight for an earlier one
+    prompt_quiet_s: float = 0.1
     buffer_s: float = 8.0  # egocentric frames, head poses and executed motion kept
     answer_s: float = 3.0  # the generation answering a prompt covers this much (the first forecast comes 2 s in)
     forecast_window_s: float = 5.0  # each forecast: the 2 s of executed past shown + 3 s ahead
@@ -98,7 +101,7 @@ class StreamConfig:
         for name in ("replan_every_s", "buffer_s", "answer_s"):
             if not getattr(self, name) > 0:
                 raise StreamError(f"StreamConfig.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("blend_s", "prompt_blend_s"):
+        for name in ("blend_s", "prompt_blend_s", "prompt_quiet_s"):
             if getattr(self, name) < 0:
                 raise StreamError(f"StreamConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.buffer_s < forecast_frames(240) / MOTION_FPS:
@@ -187,9 +190,11 @@ class EgoBuffer:
     encoded once, on the buffer's thread, in the order pushed), and of head poses.
 
     push_frame(t_s, image) takes (H, W, 3) uint8 RGB (`encode` turns it into features);
-    push_head(t_s, pose7) a camera position (m) + quat wxyz, OpenCV axes. Frames arriving
-    faster than the encoder keeps up with are dropped (oldest first) beyond `max_pending`;
-    `dropped` counts them."""
+    push_head(t_s, pose7) a camera position (m) + quat wxyz, OpenCV axes. Each frame must come
+    after the one before (a re-plan reads the frames as a strictly increasing time line), and
+    each head pose within MAX_HEAD_DISTANCE_M of the origin; StreamError otherwise, and
+    nothing changes. Frames arriving faster than the encoder keeps up with are dropped
+    (oldest first) beyond `max_pending`; `dropped` counts them."""
 
     def __init__(self, span_s: float, encode: Callable[[np.ndarray], np.ndarray], max_pending: int = 8):
         self.span_s = float(span_s)
@@ -199,6 +204,7 @@ class EgoBuffer:
         self._heads: collections.deque[tuple[float, np.ndarray]] = collections.deque()
         self._pending: queue.Queue = queue.Queue()
         self._max_pending = int(max_pending)
+        self._last_frame_s = -math.inf  # the time of the last frame pushed (in order, before encoding)
         self.encoded = 0
         self.dropped = 0
         self.encode_times_s: collections.deque[float] = collections.deque(maxlen=200)
@@ -210,6 +216,11 @@ class EgoBuffer:
         image = np.asarray(image)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise StreamError(f"an egocentric frame is (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
+        with self._lock:
+            if not float(t_s) > self._last_frame_s:
+                raise StreamError(f"an egocentric frame at t={float(t_s):.3f} s comes after the last one "
+                                  f"(t={self._last_frame_s:.3f} s) or not at all; it was refused")
+            self._last_frame_s = float(t_s)
         while self._pending.qsize() >= self._max_pending:
             try:
                 self._pending.get_nowait()
@@ -229,7 +240,12 @@ class EgoBuffer:
     def push_head(self, t_s: float, pose7: np.ndarray) -> None:
         pose7 = np.asarray(pose7, np.float64).reshape(-1)
         if pose7.shape != (7,) or not np.isfinite(pose7).all():
-            raise StreamError(f"a head pose is 7 finite numbers (position m, quat wxyz), got {pose7.tolist()}")
+            raise StreamError(f"a head pose is 7 finite numbers (position m, quat wxyz), got {pose7.tolist()[:8]}")
+        if np.abs(pose7[:3]).max() > MAX_HEAD_DISTANCE_M:
+            raise StreamError(f"a head pose at [{', '.join(f'{v:.4g}' for v in pose7[:3])}] m is beyond "
+                              f"{MAX_HEAD_DISTANCE_M:g} m of the origin; it was refused")
+        if abs(float(np.linalg.norm(pose7[3:])) - 1.0) > 1e-3:
+            raise StreamError(f"a head pose's quaternion must be a unit one, got norm {np.linalg.norm(pose7[3:]):.4g}")
         with self._lock:
             self._heads.append((float(t_s), pose7))
             self._trim(self._heads, float(t_s))
@@ -260,6 +276,7 @@ class EgoBuffer:
         with self._lock:
             self._frames.clear()
             self._heads.clear()
+            self._last_frame_s = -math.inf
 
     def wait_idle(self, timeout_s: float = 10.0) -> bool:
         """Block until every pushed frame is encoded (tests, replays)."""
@@ -350,6 +367,10 @@ class StreamingEngine:
         self._prompt_to_motion_s = math.nan
         self._plans_made = 0
         self._in_flight = False  # the planner is making a plan (wait_idle)
+        self._in_flight_answers_prompt = False  # ... and that plan answers a prompt (a new prompt lets it finish)
+        self._in_flight_prompt = ""
+        self._last_prompt_wall_s = -math.inf  # perf_counter() of the last prompt (the quiet time counts from it)
+        self._answer_cancellable = True  # no answer was cancelled for quiet since the last answer installed
         self._executed: collections.deque[tuple[int, np.ndarray, np.ndarray]] = collections.deque(
             maxlen=int(config.buffer_s * MOTION_FPS))  # (frame, pose_aa, trans) as followed
         self._latencies: collections.deque[float] = collections.deque(maxlen=50)
@@ -405,6 +426,13 @@ class StreamingEngine:
                 self._executed.append((k, plan.pose_aa[i], plan.trans[i]))
             if not self._holding and self._now_s >= self._next_replan_s:
                 self._wake.notify_all()
+            superseded = (self._in_flight_answers_prompt and self._answer_cancellable
+                          and self._in_flight_prompt != self._prompt
+                          and time.perf_counter() - self._last_prompt_wall_s >= self.config.prompt_quiet_s)
+            if superseded:
+                self._in_flight_answers_prompt = self._answer_cancellable = False
+        if superseded:  # the prompts stopped coming: the plan for an earlier one need not finish
+            self.model.cancel()
 
     def joints_at(self, t_s: float) -> np.ndarray:
         """(24, 3) SMPL joints (m, world) the body should be at at t_s."""
@@ -442,16 +470,27 @@ class StreamingEngine:
 
     # -- commands (REPL, Zenoh, view)
     def prompt(self, text: object) -> str:
-        """A new prompt: re-plan at once. Returns the prompt as the model gets it."""
+        """A new prompt: re-plan at once. Returns the prompt as the model gets it.
+
+        A forecast in flight (for the old prompt) is cancelled: the answer need not wait for
+        it. A plan in flight that answers an earlier prompt is cancelled only once no other
+        prompt has come for `prompt_quiet_s` (advance() checks), and at most once between
+        two answers installed; otherwise it finishes and is installed, and the latest prompt
+        is planned right after it. So under a stream of prompts (a flood, at any rate) plans
+        keep completing, and the last prompt is answered about prompt_quiet_s + one plan
+        after the stream ends, instead of each prompt cancelling the one before and none
+        arriving."""
         cleaned = check_prompt(text, self.config.max_prompt_chars)
         with self._lock:
             self._prompt = cleaned
             self._holding = False
             self._replan_now = True
             self._fresh_prompt = True
-            self._prompt_wall_s = time.perf_counter()
+            self._prompt_wall_s = self._last_prompt_wall_s = time.perf_counter()
+            answering = self._in_flight and self._in_flight_answers_prompt
             self._wake.notify_all()
-        self.model.cancel()  # a re-plan in flight is for the old prompt: the answer need not wait for it
+        if not answering:
+            self.model.cancel()
         return cleaned
 
     def hold(self) -> None:
@@ -560,7 +599,9 @@ class StreamingEngine:
             self._next_replan_s = self._now_s + wait_s
             if plan.task != "hold":
                 self._latencies.append(plan.latency_s)
-            if plan.task == "gen" and math.isfinite(self._prompt_wall_s):
+            if plan.task == "gen":
+                self._answer_cancellable = True
+            if plan.task == "gen" and plan.prompt == self._prompt and math.isfinite(self._prompt_wall_s):
                 self._prompt_to_motion_s = time.perf_counter() - self._prompt_wall_s
                 self._prompt_wall_s = math.nan
             self._wake.notify_all()
@@ -592,11 +633,14 @@ class StreamingEngine:
                 self._replan_now = False
                 request = self._request()
                 self._in_flight = True
+                self._in_flight_answers_prompt = request["fresh"] and request["mode"] == "generate"
+                self._in_flight_prompt = request["prompt"]
             try:
                 self._plan_request(request)
             finally:
                 with self._lock:
                     self._in_flight = False
+                    self._in_flight_answers_prompt = False
                     self._wake.notify_all()
 
     def _plan_request(self, request: dict) -> None:
@@ -624,7 +668,10 @@ class StreamingEngine:
                 self._next_replan_s = self._now_s + self.config.replan_every_s
             return
         with self._lock:
-            stale = self._holding or self._replan_now and request["prompt"] != self._prompt
+            # a forecast for a prompt that has since changed is stale; a plan answering a prompt is
+            # installed even if a newer one waits (it is planned next): see prompt()
+            newer_prompt = self._replan_now and request["prompt"] != self._prompt
+            stale = self._holding or (newer_prompt and plan.task != "gen")
         if not stale:
             self._install(plan)
 

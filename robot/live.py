@@ -19,6 +19,13 @@ standing (the legs bend only that deep), the torso leaned at most 40 degrees; `s
 
 The clock (`clock_s`) runs on across falls: a fall resets the simulation (whose own time
 restarts at 0), the controller and the retargeter, and `falls` counts it.
+
+A reference the tracker cannot follow (non-finite or absurd joints at a (re)start, a
+controller reference or a torque command refused) never ends the control loop: the robot
+holds the last target it was given (the whole-body QP keeps balancing it; the controller's
+PD e-stop alone lets a robot just reset sag and fall within ~1 s), `held_reason` says
+why, and `release(joints_at)` (the app calls it on the next prompt) takes the reference up
+again, ramping in from where the robot stands.
 """
 
 from __future__ import annotations
@@ -31,9 +38,14 @@ from typing import Callable
 import numpy as np
 
 from engine import rotations as rot
+from engine.errors import EgoPriMoError
 from robot.control import FallEvent, WholeBodyController, blend_rotation
 from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, check_joints, yaw_of
 from robot.sim import SimulatedG1
+
+# what a bad reference raises on its way to the motors (robot.retarget, robot.control, robot.sim all
+# raise EgoPriMoError subclasses that are also ValueErrors; numpy's LinAlgError is a ValueError too)
+REFERENCE_FAILURES = (EgoPriMoError, ValueError, FloatingPointError)
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +73,7 @@ class TickReport:
     q_ref_rad: np.ndarray  # (29,)
     fell: FallEvent | None = None
     reference_error: str = ""
+    held: bool = False  # the robot held its pose on this tick (see LiveTracker.held_reason)
 
 
 class LiveTracker:
@@ -78,6 +91,8 @@ class LiveTracker:
         self.fall_events: list[FallEvent] = []
         self.reference_errors = 0
         self.walking_reference = False
+        self.held_reason = ""  # why the robot holds its pose instead of following ("" while it follows)
+        self.holds = 0
         self._frames: dict[int, tuple[np.ndarray, float, np.ndarray]] = {}  # frame -> (q, CoM z, R_torso)
         self._started_s = 0.0
         self._feet0_xy: np.ndarray | None = None
@@ -99,6 +114,42 @@ class LiveTracker:
         self._q_stand = np.asarray(state.joint_pos_rad, float).copy()
         self._R_torso_start = self.controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
         self._yaw_sim0 = yaw_of(self.controller.robot.get_T_world_frame("pelvis")[:3, :3])
+        self.held_reason = ""
+        self._q_ramp_from = self._q_stand
+        self._q_last = self._q_stand.copy()
+        self._qd_last = np.zeros_like(self._q_last)
+        self._com_offset_last, self._R_torso_last = np.zeros(3), self._R_torso_start.copy()
+        try:
+            self._take_up_reference(joints_at)
+        except REFERENCE_FAILURES as error:
+            self.hold(f"the reference at the restart was refused: {error}")
+
+    def hold(self, reason: str) -> None:
+        """Hold the last target given (its CoM and torso too, at rest) until release()."""
+        self.controller.set_reference(self._q_last, np.zeros_like(self._q_last), com_offset_m=self._com_offset_last,
+                                      R_world_torso=self._R_torso_last)
+        self.held_reason = str(reason)
+        self.holds += 1
+        log.warning("live: %s; holding the pose", reason)
+
+    def release(self, joints_at: Callable[[float], np.ndarray]) -> bool:
+        """Follow the reference again after hold(), ramping in from the pose held; False (and
+        still held) when the reference is still refused. Nothing to do when not held."""
+        if not self.held_reason:
+            return True
+        q_now = np.asarray(self.sim.observe().joint_pos_rad, float).copy()
+        try:
+            self._take_up_reference(joints_at)
+        except REFERENCE_FAILURES as error:
+            self.held_reason = f"the reference is still refused: {error}"
+            return False
+        self._q_ramp_from, self._q_last = q_now, q_now.copy()
+        self._qd_last = np.zeros_like(q_now)
+        self.held_reason = ""
+        return True
+
+    def _take_up_reference(self, joints_at: Callable[[float], np.ndarray]) -> None:
+        """The retargeter restarted at the reference's current frame, and the ramp-in from now."""
         k = self._frame_at(self.clock_s)
         self._feet0_xy = None
         joints0 = self._planted(check_joints(joints_at(k / REFERENCE_FPS)[None])[0])
@@ -108,12 +159,42 @@ class LiveTracker:
         self._com_ref0 = np.asarray(robot.com_world(), float).copy()
         self._frames = {k: self._read_retargeter()}
         self._started_s = self.clock_s
-        self._q_last = self._q_stand.copy()
-        self._qd_last = np.zeros_like(self._q_last)
 
     def tick(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
         """One control tick: retarget what is due, set the controller's reference, step the
-        QP, act and advance the physics by one control period."""
+        QP, act and advance the physics by one control period. While held (hold()), or when
+        this tick's reference or torques are refused, the robot holds its pose instead."""
+        if not self.held_reason:
+            try:
+                return self._follow(joints_at)
+            except REFERENCE_FAILURES as error:
+                self.hold(f"{type(error).__name__}: {error}")
+        return self._hold_tick()
+
+    def _hold_tick(self) -> TickReport:
+        """One tick holding the target of hold() (the QP balances it)."""
+        t = self.clock_s
+        state = self.sim.observe()
+        tau = self.controller.step(state)
+        report = TickReport(t, tau, np.asarray(state.joint_pos_rad, float), held=True)
+        if self.controller.fall is not None:
+            return self._fallen(report)
+        try:
+            self.sim.act(tau)
+        except REFERENCE_FAILURES as error:  # refused torques: the motors keep the last command
+            log.warning("live: the hold's torques were refused: %s", error)
+        self.sim.step(self.controller.config.physics_steps_per_tick)
+        return report
+
+    def _fallen(self, report: TickReport) -> TickReport:
+        event = self.controller.fall
+        self.falls += 1
+        self.fall_events.append(event)
+        log.warning("live: %s; resetting the simulation", self.controller.last_message)
+        report.fell = event
+        return report
+
+    def _follow(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
         t = self.clock_s
         error = ""
         k = self._frame_at(t)
@@ -134,7 +215,7 @@ class LiveTracker:
         q_ref = (1 - a) * q0 + a * q1
         alpha = min(1.0, (t - self._started_s) / self.config.ramp_in_s) if self.config.ramp_in_s > 0 else 1.0
         alpha = alpha * alpha * (3 - 2 * alpha)
-        q_target = (1 - alpha) * self._q_stand + alpha * q_ref
+        q_target = (1 - alpha) * self._q_ramp_from + alpha * q_ref
         drop_m = alpha * ((1 - a) * com0_z + a * com1_z - self._com_ref0[2])
         if drop_m < -self.config.max_squat_m:  # too deep: the legs bend only as far as the limit's depth
             keep = self.config.max_squat_m / -drop_m
@@ -145,18 +226,14 @@ class LiveTracker:
         R_torso = blend_rotation(self._R_torso_start, R0, alpha)
         state = self.sim.observe()
         self.controller.set_reference(q_target, self._qd_last, com_offset_m=com_offset, R_world_torso=R_torso)
+        self._com_offset_last, self._R_torso_last = com_offset, R_torso
         tau = self.controller.step(state)
         solve_times = self.controller.stats.solve_times_s
         if len(solve_times) > 2 * SOLVE_TIMES_KEPT:  # a live session runs for hours: keep the recent ones
             del solve_times[:-SOLVE_TIMES_KEPT]
         report = TickReport(t, tau, q_target, reference_error=error)
         if self.controller.fall is not None:
-            event = self.controller.fall
-            self.falls += 1
-            self.fall_events.append(event)
-            log.warning("live: %s; resetting the simulation", self.controller.last_message)
-            report.fell = event
-            return report
+            return self._fallen(report)
         self.sim.act(tau)
         self.sim.step(self.controller.config.physics_steps_per_tick)
         return report

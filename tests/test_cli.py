@@ -129,6 +129,8 @@ def test_data_export_writes_bvh_and_amass(tmp_path, capsys):
 def test_bench_quick_runs_and_writes_json(tmp_path, capsys):
     import json
 
+    from app.bench_remote import browser_skip_reason
+
     out = tmp_path / "bench.json"
     assert main(["bench", "--quick", "--out", str(out)]) == 0
     results = json.loads(out.read_text())["results"]
@@ -137,11 +139,16 @@ def test_bench_quick_runs_and_writes_json(tmp_path, capsys):
                 "interactive_gen_euler5_cfg2.5_sampling_ms", "interactive_recon_euler8_recon_mpjpe_mm",
                 "retarget_offline_frames_per_s", "retarget_online_step_median_ms", "control_solve_median_ms",
                 "control_closed_loop_real_time_factor_with_head_camera_10fps", "live_prompt_to_motion_median_ms",
-                "live_replan_median_ms_last_50", "live_real_time_factor_median", "zenoh_prompt_to_motion_ms_median",
-                "view_updates_per_s_median_browser_connected"):
+                "live_replan_median_ms_last_50", "live_real_time_factor_median", "zenoh_prompt_to_motion_ms_median"):
         assert results[key] > 0
     assert results["live_prompts"] >= 2 and results["live_engine_errors"] == 0
-    assert f"results: {out}" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert f"results: {out}" in printed
+    if browser_skip_reason():  # no Chromium here (CI requires one: there the reason raises)
+        assert "skipped the browser half: no Chromium on this machine" in printed
+        assert "view_updates_per_s_median_browser_connected" not in results
+    else:
+        assert results["view_updates_per_s_median_browser_connected"] > 0
 
 
 def test_bench_only_names_its_sections(capsys):

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from app.live_session import LiveSession, SessionConfig
 from app.recording import SessionRecorder, read_recording, RecordingError
@@ -110,6 +111,9 @@ def test_a_recording_killed_with_sigkill_replays_up_to_its_last_second(tmp_path)
             proc.kill()
     recording = read_recording(record)
     assert recording.duration_s >= 4.0, (recording.duration_s, recording.problem)
+    with open(record, "rb") as f:  # the standard seeking reader (what Foxglove and other tools use) reads it too
+        smpl_ns = [m.log_time for _, c, m in make_reader(f).iter_messages() if c.topic == "/motion/smpl"]
+    assert smpl_ns and abs(smpl_ns[-1] / 1e9 - recording.topic("/motion/smpl")[-1][0]) < 1.0
     lines = [c["line"] for _, c in recording.topic("/command")]
     assert lines == ["raise both hands", "/stop"]
     times, joints = recording.followed_joints()
@@ -139,11 +143,16 @@ def test_recorder_round_trip_and_a_truncated_file(tmp_path):
     recorder.close()
     full = read_recording(path)
     assert full.complete and len(full.topic("/motion/smpl")) == 20
+    with open(path, "rb") as f:  # the standard seeking reader, with the summary close() wrote
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == recorder.messages == 24  # /session, 20 motion, command, image, pose
+        assert len(list(reader.iter_messages())) == 24
     times, pose, trans = full.smpl_motion()
     assert pose.shape == (20, 24, 3) and np.allclose(times, np.arange(20) / 30, atol=1e-9)
     assert full.topic("/ego/image")[0][1]["format"] == "jpeg"
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(path.read_bytes()[: size_before_close - 7])  # killed: no summary, a message cut short
+    tail_bytes = 13 + 29 + 8  # DataEnd, Footer, magic: the open tail the file ends in before close()
+    cut.write_bytes(path.read_bytes()[: size_before_close - tail_bytes - 7])  # no tail, a message cut short
     partial = read_recording(cut)
     assert not partial.complete and "ends mid-record" in partial.problem
     assert len(partial.topic("/motion/smpl")) == 20
@@ -152,6 +161,38 @@ def test_recorder_round_trip_and_a_truncated_file(tmp_path):
         read_recording(tmp_path / "junk.mcap")
     with pytest.raises(RecordingError, match="a recording is an .mcap file"):
         SessionRecorder(tmp_path / "x.txt")
+
+
+_KILLED_WRITER = """
+import os, signal, sys, time
+import numpy as np
+from app.recording import SessionRecorder
+recorder = SessionRecorder(sys.argv[1], flush_every_s=0.5)
+start, k = time.monotonic(), 0
+while (t := time.monotonic() - start) < 1.5:
+    recorder.motion(t, np.zeros((24, 3)), np.zeros(3), np.zeros((24, 3)))
+    k += 1
+    time.sleep(0.01)
+print(k, t, flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_recorder_killed_with_sigkill_leaves_a_file_the_seeking_reader_reads(tmp_path):
+    path = tmp_path / "killed.mcap"
+    child = subprocess.run([sys.executable, "-c", _KILLED_WRITER, str(path)], capture_output=True, text=True,
+                           timeout=60, cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert child.returncode == -signal.SIGKILL, child.stderr
+    written, last_written_s = int(child.stdout.split()[0]), float(child.stdout.split()[1])
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is None  # never closed: no summary, read linearly
+        motion = [m for _, c, m in reader.iter_messages() if c.topic == "/motion/smpl"]
+    assert written > 50 and 0 < len(motion) <= written
+    assert last_written_s - 1.0 < motion[-1].log_time / 1e9 <= last_written_s
+    recording = read_recording(path)
+    assert not recording.complete and "not closed" in recording.problem
+    assert [round(t * 1e9) for t, _ in recording.topic("/motion/smpl")] == [m.log_time for m in motion]
 
 
 def test_script_lines_times_and_errors(tmp_path):
@@ -178,6 +219,17 @@ def test_run_refuses_a_bad_source_before_loading_the_model(capsys, tmp_path):
     assert "unknown source 'camera'" in capsys.readouterr().err
     assert main(["run", "--headless", "--mode", "mimic", "--duration", "1"]) == 1
     assert "mimic follows a wearer's egocentric stream" in capsys.readouterr().err
+
+
+def test_run_refuses_a_missing_or_malformed_zenoh_config_before_loading_the_model(capsys, tmp_path):
+    from app.cli import main
+
+    assert main(["run", "--headless", "--zenoh-config", "/nonexistent.json5", "--duration", "1"]) == 1
+    assert "--zenoh-config /nonexistent.json5: no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.json5"
+    bad.write_text('{ mode: "peer", listen: { endpoints: [ "tcp/127.0.0.1:7500" ] ')  # cut short
+    assert main(["run", "--headless", "--zenoh-config", str(bad), "--duration", "1"]) == 1
+    assert f"--zenoh-config {bad} is not a Zenoh configuration" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -72,6 +72,28 @@ def test_bad_reference_frames_never_reach_the_motors(sim):
     assert tracker.falls == 0
 
 
+def test_a_reference_refused_at_the_restart_holds_the_pose_until_a_good_one(sim):
+    """The loop never dies on a bad reference: the robot holds its pose (the e-stop), says why,
+    and follows again once release() finds a good reference."""
+    up = _pose(True)
+    absurd = np.full((24, 3), 1e308)
+    tracker = LiveTracker(sim)
+    tracker.reset(lambda t_s: absurd)  # what a (re)start reads first is refused
+    assert "the reference at the restart was refused" in tracker.held_reason and "beyond 10.0 m" in tracker.held_reason
+    base_z = []
+    while tracker.clock_s < 1.0:
+        report = tracker.tick(lambda t_s: absurd)
+        assert report.held and np.isfinite(report.torques_nm).all()
+        base_z.append(float(sim.observe().base_pos_m[2]))
+    assert tracker.falls == 0 and min(base_z) > 0.7  # held standing
+    assert not tracker.release(lambda t_s: absurd) and "still refused" in tracker.held_reason
+    assert tracker.release(lambda t_s: up) and tracker.held_reason == ""
+    wrist0 = _wrist_z(tracker)
+    while tracker.clock_s < 3.0:
+        assert not tracker.tick(lambda t_s: up).held
+    assert _wrist_z(tracker) > wrist0 + 0.3 and tracker.falls == 0 and tracker.holds == 1  # it follows again
+
+
 def test_tilt_limit_leans_back_to_the_limit_and_keeps_the_heading():
     from engine import rotations as rot
     from robot.live import _tilt_limited

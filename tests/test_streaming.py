@@ -85,18 +85,38 @@ def test_a_prompt_changes_the_motion_within_one_replan(text_encoder):
         assert up.sum() >= 15, f"both wrists over the shoulders for only {up.sum()} of {len(up)} frames"
 
 
-def test_a_new_prompt_cancels_the_replan_it_makes_stale(text_encoder):
+def test_a_new_prompt_cancels_the_forecast_it_makes_stale(text_encoder):
     with _engine(text_encoder) as engine:
         engine.start(0.0)
-        _run_clock(engine, 0.0, 1.0)
-        engine.set_steps(80)  # a slow answer: seconds of sampling
-        engine.prompt("walk forward")
-        engine.advance(1.0)
+        _run_clock(engine, 0.0, 2.1)  # past the first forecast
+        engine.set_steps(80)  # a slow forecast under the idle prompt: seconds of sampling
+        engine.advance(2.6)
         time.sleep(1.0)
         engine.set_steps(5)
-        _, plan = _prompt_and_wait(engine, "raise both hands", 1.0)
+        _, plan = _prompt_and_wait(engine, "raise both hands", 2.6)
         assert plan.prompt == "raise both hands" and plan.task == "gen"
-        assert engine.status().cancelled >= 1  # the walk's answer was dropped in flight, not finished
+        assert engine.status().cancelled >= 1  # the idle forecast was dropped in flight, not finished
+
+
+def test_a_plan_answering_a_prompt_finishes_and_the_latest_prompt_follows(text_encoder):
+    """A flood of prompts: the plan in flight for one is installed (never cancelled by the next),
+    and the latest prompt is planned right after it, so plans keep arriving and the last one wins."""
+    with _engine(text_encoder) as engine:
+        installed = []
+        engine.plan_listeners.append(installed.append)
+        engine.start(0.0)
+        _run_clock(engine, 0.0, 0.5)
+        engine.set_steps(40)  # a slow answer, so the next prompts come while it is in flight
+        engine.prompt("walk forward")
+        engine.advance(0.5)
+        time.sleep(0.3)
+        engine.set_steps(5)
+        for text in ("squat down", "wave your right hand", "raise both hands"):
+            engine.prompt(text)
+        assert engine.wait_idle(60)
+        answers = [(plan.prompt, plan.task) for plan in installed[1:]]
+        assert answers == [("walk forward", "gen"), ("raise both hands", "gen")], answers
+        assert engine.status().cancelled == 0 and engine.status().prompt == "raise both hands"
 
 
 def test_replans_continue_without_jumps(text_encoder):
@@ -182,5 +202,12 @@ def test_ego_buffer_encodes_each_frame_once_and_keeps_its_span():
             buffer.push_frame(0.0, np.zeros((4, 4), np.float32))
         with pytest.raises(StreamError, match="7 finite numbers"):
             buffer.push_head(0.0, np.array([0, 0, math.nan, 1, 0, 0, 0]))
+        with pytest.raises(StreamError, match="beyond 100 m of the origin"):
+            buffer.push_head(3.0, np.array([1e308, 0, 1.5, 1, 0, 0, 0]))
+        with pytest.raises(StreamError, match="must be a unit one, got norm 2"):
+            buffer.push_head(3.0, np.array([0, 0, 1.5, 2, 0, 0, 0]))
+        # frames come in time order: one at or before the last is refused (a re-plan needs increasing times)
+        with pytest.raises(StreamError, match=r"frame at t=2.900 s comes after the last one \(t=2.900 s\)"):
+            buffer.push_frame(2.9, np.zeros((64, 64, 3), np.uint8))
     finally:
         buffer.close()

@@ -186,3 +186,113 @@ def test_a_prompt_typed_in_the_page_changes_the_motion(live_view):
     assert session.engine.status().holding, view.answer.content
     view._send("   ")  # an empty box: the page says what to do, nothing is sent
     assert "type a prompt first" in view.answer.content and session.engine.status().holding
+
+
+# -- only the view's own page gets in (app.origin_guard): a real viser server on loopback, raw sockets
+
+def _request(port: int, host: str, origin: str | None = None, websocket: bool = True,
+             timeout_s: float = 10.0) -> tuple[int, bytes, bytes]:
+    """Send one HTTP request (a WebSocket upgrade, or a plain GET) with these Host / Origin
+    headers to 127.0.0.1:port; (status, response body, the first WebSocket frame's bytes or b"")."""
+    import base64
+    import socket
+
+    import viser
+
+    lines = ["GET / HTTP/1.1", f"Host: {host}"] + ([f"Origin: {origin}"] if origin is not None else [])
+    if websocket:
+        lines += ["Upgrade: websocket", "Connection: Upgrade", "Sec-WebSocket-Version: 13",
+                  f"Sec-WebSocket-Key: {base64.b64encode(os.urandom(16)).decode()}",
+                  f"Sec-WebSocket-Protocol: viser-v{viser.__version__}"]
+    with socket.create_connection(("127.0.0.1", port), timeout=timeout_s) as sock:
+        sock.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
+        received = b""
+        while b"\r\n\r\n" not in received:
+            chunk = sock.recv(65536)
+            if not chunk:
+                break
+            received += chunk
+        head, _, rest = received.partition(b"\r\n\r\n")
+        status = int(head.split(b" ")[1])
+        if status == 101:  # viser speaks first: read its first frame (binary, unmasked)
+            while len(rest) < 2:
+                rest += sock.recv(65536)
+            return status, b"", rest
+        length = next((int(line.split(b":")[1]) for line in head.split(b"\r\n")
+                       if line.lower().startswith(b"content-length:")), None)
+        while length is None or len(rest) < length:  # the body, then the server closes
+            chunk = sock.recv(65536)
+            if not chunk:
+                break
+            rest += chunk
+        return status, rest[:length], rest[length:] if length is not None else b""
+
+
+@pytest.fixture(scope="module")
+def served_page():
+    """What BrowserView and ReplayView serve (both through _ServedPage._serve), with a one-box model."""
+    import mujoco
+
+    from app.view import _ServedPage
+
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><geom type='box' size='.1 .1 .1'/></body></worldbody></mujoco>")
+    page = _ServedPage("127.0.0.1", _free_port(), update_hz=30.0)
+    page._serve(model)
+    try:
+        yield page
+    finally:
+        page.close()
+
+
+@pytest.mark.parametrize("host, origin", [
+    ("evil.example:{P}", "http://evil.example"),  # DNS rebinding: evil.example resolves to 127.0.0.1
+    ("127.0.0.1:{P}", "http://evil.example"),  # another site's page opening ws://127.0.0.1:P
+    ("127.0.0.1:{P}", "null"),
+    ("evil.example:{P}", None),
+])
+def test_another_sites_websocket_is_refused_before_viser_reads_it(served_page, host, origin, caplog):
+    port = served_page.port
+    before = served_page.refused_connections
+    with caplog.at_level("WARNING", logger="app.origin_guard"):
+        status, body, after = _request(port, host.format(P=port), origin and origin.format(P=port))
+    assert status == 403 and b"refused by the EgoPriMo view" in body and b"not this view's" in body
+    assert after == b""  # no viser message: the server closed after the 403
+    assert served_page.refused_connections == before + 1
+    refusals = [r for r in caplog.records if "refused a WebSocket" in r.getMessage()]
+    assert len(refusals) == 1 and refusals[0].exc_info is None
+    assert not served_page.server.get_clients()
+
+
+@pytest.mark.parametrize("name", ["127.0.0.1", "localhost"])
+def test_the_views_own_page_connects_and_viser_speaks(served_page, name):
+    port = served_page.port
+    before = served_page.refused_connections
+    status, _, first = _request(port, f"{name}:{port}", f"http://{name}:{port}")
+    assert status == 101
+    assert first[0] & 0x0F == 0x2 and not first[1] & 0x80  # a binary frame from the server (unmasked)
+    status, _, first = _request(port, f"{name}:{port}", None)  # no Origin (a local script): the Host decides
+    assert status == 101 and first
+    assert served_page.refused_connections == before
+
+
+def test_a_page_read_through_a_foreign_host_is_refused(served_page):
+    port = served_page.port
+    before = served_page.refused_connections
+    status, body, _ = _request(port, "evil.example", websocket=False)  # DNS rebinding reads the page
+    assert status == 403 and b"Host 'evil.example'" in body
+    status, body, _ = _request(port, f"127.0.0.1:{port}", websocket=False)  # viser still serves its page
+    assert status == 200 and b"<html" in body.lower()
+    assert served_page.refused_connections == before + 1
+
+
+@needs_browser
+def test_the_page_opened_in_a_browser_is_not_refused(served_page):
+    before = served_page.refused_connections
+    with HeadlessBrowser(width=640, height=400) as browser:
+        browser.open(served_page.url)  # http://127.0.0.1:P; the page opens ws://127.0.0.1:P from there
+        deadline = time.monotonic() + 60
+        while not served_page.server.get_clients() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert served_page.server.get_clients(), f"{served_page.refused_connections - before} refused"
+    assert served_page.refused_connections == before

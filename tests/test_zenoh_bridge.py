@@ -42,14 +42,60 @@ def test_ego_payloads_parse_or_say_what_is_wrong():
     ok, jpeg = cv2.imencode(".jpg", image[..., ::-1])
     decoded = parse_frame(jpeg.tobytes())
     assert decoded.shape == (48, 64, 3) and decoded[..., 0].mean() > 150 > decoded[..., 2].mean()
-    with pytest.raises(PayloadError, match="JPEG or PNG image as raw bytes; 5 bytes did not decode"):
+    with pytest.raises(PayloadError, match="JPEG or PNG image as raw bytes; 5 bytes are neither"):
         parse_frame(b"hello")
+    with pytest.raises(PayloadError, match="did not decode"):
+        parse_frame(jpeg.tobytes()[:300])  # a header, then the data cut short
     pose = parse_pose(b'{"position_m": [0, 0, 1.6], "quat_wxyz": [2, 0, 0, 0]}')
     assert pose.tolist() == [0, 0, 1.6, 1, 0, 0, 0]  # the quaternion normalised
     for data, message in ((b'{"position_m": [0, 0]}', "ego/pose is"), (b'{"position_m": [0, 0, 1], "quat_wxyz": [0, 0, 0, 0]}',
-                          "non-zero quaternion"), (b"[1]", "must be an object")):
+                          "quaternion of norm 1"), (b"[1]", "must be an object"),
+                          (b'{"position_m": [0, 0, 1], "quat_wxyz": [1e308, 1e308, 0, 0]}', "got norm inf"),
+                          (b'{"position_m": [1e308, 0, 1], "quat_wxyz": [1, 0, 0, 0]}', "beyond 100 m of the origin"),
+                          (b'{"position_m": [0, 0, NaN], "quat_wxyz": [1, 0, 0, 0]}', "finite numbers"),
+                          (b'{"position_m": [0, 0, 1e999], "quat_wxyz": [1, 0, 0, 0]}', "finite numbers")):
         with pytest.raises(PayloadError, match=message):
             parse_pose(data)
+
+
+def _png_header(width: int, height: int) -> bytes:
+    """A PNG's signature and IHDR chunk (no image data): what an image bomb's header says."""
+    import struct
+    import zlib
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+            + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)))
+
+
+def test_image_sizes_come_from_headers_and_big_ones_are_refused_undecoded():
+    import cv2
+
+    from app.zenoh_bridge import image_size
+
+    image = np.zeros((48, 64, 3), np.uint8)
+    for ext, flags in ((".png", []), (".jpg", []), (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])):
+        assert image_size(cv2.imencode(ext, image, flags)[1].tobytes()) == (64, 48)
+    assert image_size(_png_header(8000, 8000)) == (8000, 8000)
+    with pytest.raises(PayloadError, match="8000 x 8000 px refused undecoded; the limit is 4096 x 4096"):
+        parse_frame(_png_header(8000, 8000) + bytes(180_000))
+    with pytest.raises(PayloadError, match="a JPEG without a frame header"):
+        image_size(b"\xff\xd8\xff\xd9")
+    with pytest.raises(PayloadError, match="PNG without its IHDR"):
+        image_size(b"\x89PNG\r\n\x1a\n")
+
+
+def test_ids_are_echoed_even_when_the_payload_is_refused():
+    with pytest.raises(PayloadError) as refused:
+        parse_prompt(b'{"text": 5, "id": 7}')
+    assert refused.value.request_id == 7
+    with pytest.raises(PayloadError, match="ego/pose is") as refused:
+        parse_pose(b'{"position_m": "here", "id": "p1"}')
+    assert refused.value.request_id == "p1"
+    with pytest.raises(PayloadError, match='"id" is a string of at most 200 characters'):
+        parse_prompt(b'{"text": "bow", "id": {"a": 1}}')
+    with pytest.raises(PayloadError, match="nested too deep"):
+        parse_command(b'{"cmd": ' + b"[" * 10_000 + b"]" * 10_000 + b"}")
 
 
 def test_the_deployment_example_is_a_zenoh_config():
@@ -57,9 +103,15 @@ def test_the_deployment_example_is_a_zenoh_config():
 
     from pathlib import Path
 
+    from app.zenoh_bridge import config_endpoints, default_config, load_config
+
     config = zenoh.Config.from_file(str(Path(__file__).parents[1] / "docs" / "zenoh_deployment.json5"))
     assert json.loads(config.get_json("mode")) == "client"
     assert json.loads(config.get_json("access_control/default_permission")) == "deny"
+    # what the app prints is where it really listens / connects
+    assert config_endpoints(load_config(Path(__file__).parents[1] / "docs" / "zenoh_deployment.json5")) == (
+        "connect tls/router.lab.example:7447")
+    assert config_endpoints(default_config("tcp/127.0.0.1:7501")) == "listen tcp/127.0.0.1:7501"
 
 
 def _free_port() -> int:
@@ -182,6 +234,7 @@ EGO_CLIENT = textwrap.dedent('''
         z.put("egoprimo/g1/ego/pose", json.dumps({"position_m": [0.05 * k, 0, 1.6], "quat_wxyz": [1, 0, 0, 0]}))
         time.sleep(0.1)
     z.put("egoprimo/g1/ego/frame", b"not a jpeg")
+    z.put("egoprimo/g1/ego/frame", bytes.fromhex(sys.argv[2]) + bytes(180_000))  # a PNG header: 8000 x 8000
     time.sleep(1.0)
     print(json.dumps(errors))
     z.close()
@@ -191,8 +244,10 @@ EGO_CLIENT = textwrap.dedent('''
 @pytest.mark.slow
 def test_frames_and_head_poses_over_zenoh_are_the_egocentric_source(tmp_path):
     with bridged_session(source="zenoh") as (session, port):
-        errors = run_client(tmp_path, EGO_CLIENT, port)
-        assert len(errors) == 1 and "did not decode" in errors[0]["error"], errors
+        errors = run_client(tmp_path, EGO_CLIENT, port, _png_header(8000, 8000).hex())
+        assert [e["error"] for e in errors] == [
+            "ego/frame takes a JPEG or PNG image as raw bytes; 10 bytes are neither",
+            "ego/frame of 8000 x 8000 px refused undecoded; the limit is 4096 x 4096"], errors
         assert session.pushed_frames == 20 and session.pushed_poses == 20
         ego, t_now = session.engine.ego, session.clock_s
         deadline = time.monotonic() + 10.0  # the encoder runs on its own thread: a loaded machine leaves frames queued
@@ -310,3 +365,172 @@ def test_a_thousand_malformed_payloads_change_nothing(tmp_path):
     np.testing.assert_array_equal(flood_robot, quiet_robot)
     rise = quiet_ref[-1, [20, 21], 2] - quiet_ref[0, [20, 21], 2]
     assert (rise > 0.3).all(), rise  # the prompt was answered (both runs moved the same, and they moved)
+
+
+# ----------------------------------------------------------------------------- what the network may not do
+# One live session for the tests below (its start-up is most of a test's time): the shipped model, the
+# sim camera as its source (so pushed frames are refused), recordings written under a tmp folder.
+
+
+@pytest.fixture(scope="module")
+def network_session(tmp_path_factory):
+    from app.live_session import LiveSession, SessionConfig
+    from app.zenoh_bridge import ZenohBridge, default_config
+    from engine.checkpoint import shipped_checkpoint_dir
+    from engine.model_process import ModelProcess
+
+    recordings = tmp_path_factory.mktemp("recordings")
+    port = _free_port()
+    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(recordings_dir=recordings),
+                          say=lambda text: None)
+    session.start()
+    bridge = ZenohBridge(session, config=default_config(f"tcp/127.0.0.1:{port}"))
+    bridge.start()
+    try:
+        yield session, bridge, port, recordings
+    finally:
+        bridge.close()
+        session.close()
+
+
+RECORD_CLIENT = textwrap.dedent('''
+    import json, sys, time, zenoh
+    port = sys.argv[1]
+    z = connect(port)
+    seen = []
+    subs = [z.declare_subscriber(f"egoprimo/g1/{k}", lambda s, k=k: seen.append([k, json.loads(s.payload.to_bytes())]))
+            for k in ("status", "error")]
+    time.sleep(1.0)
+    for k, line in enumerate(sys.argv[2:]):
+        z.put("egoprimo/g1/cmd", json.dumps({"cmd": line, "id": k}))
+        time.sleep(0.4)
+    time.sleep(0.5)
+    print(json.dumps([[key, m] for key, m in seen if "id" in m]))
+    z.close()
+''')
+
+
+@pytest.mark.slow
+def test_record_over_zenoh_names_no_path_and_never_overwrites(network_session, tmp_path):
+    session, _, port, recordings = network_session
+    outside = tmp_path / "outside"
+    taken = recordings / "take.mcap"
+    taken.write_bytes(b"an earlier take")
+    lines = [f"/record start {outside / 'f.mcap'}", "/record start ../f.mcap", "/record start take", "/record stop",
+             "/record start take.mcap", "/record stop"]
+    answers = run_client(tmp_path, RECORD_CLIENT, port, *lines)
+    by_id = {m["id"]: (key, m.get("error") or m.get("answer")) for key, m in answers if "error" in m or "answer" in m}
+    assert "takes a bare file name" in by_id[0][1] and by_id[0][0] == "error"
+    assert "takes a bare file name" in by_id[1][1] and by_id[1][0] == "error"
+    assert by_id[2] == ("status", "recording to take-2.mcap")  # the name was taken: a new one, and no folder named
+    assert by_id[4] == ("status", "recording to take-3.mcap")
+    assert not outside.exists() and not (tmp_path / "f.mcap").exists() and not (recordings.parent / "f.mcap").exists()
+    assert taken.read_bytes() == b"an earlier take"
+    assert sorted(p.name for p in recordings.iterdir()) == ["take-2.mcap", "take-3.mcap", "take.mcap"]
+    from mcap.reader import make_reader
+
+    with open(recordings / "take-2.mcap", "rb") as f:
+        assert make_reader(f).get_summary().statistics.message_count > 0  # closed by /record stop
+
+
+BOMB_CLIENT = textwrap.dedent('''
+    import json, sys, time, zenoh
+    port, bomb = sys.argv[1], bytes.fromhex(sys.argv[2]) + bytes(187_000)  # a PNG header saying 8000 x 8000
+    z = connect(port)
+    errors, stops = [], []
+    sub_e = z.declare_subscriber("egoprimo/g1/error", lambda s: errors.append((time.time(), json.loads(s.payload.to_bytes()))))
+    sub_s = z.declare_subscriber("egoprimo/g1/status", lambda s: stops.append(time.time())
+                                 if json.loads(s.payload.to_bytes()).get("id") == "stop" else None)
+    time.sleep(1.0)
+    put = lambda key, payload: z.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    for _ in range(6):
+        put("egoprimo/g1/ego/frame", bomb)
+    kinds = [("prompt", lambda k: json.dumps({"text": 5, "id": k})),
+             ("cmd", lambda k: json.dumps({"cmd": "/fly\\u001b[2J", "id": k})),
+             ("cmd", lambda k: json.dumps({"cmd": "/steps 100", "id": k})),
+             ("cmd", lambda k: json.dumps({"cmd": "/quit", "id": k})),
+             ("ego/pose", lambda k: json.dumps({"position_m": [1e308, 0, 0], "quat_wxyz": [1, 0, 0, 0], "id": k})),
+             ("prompt", lambda k: json.dumps({"text": "wave\\u001b[2J", "id": k})),
+             ("prompt", lambda k: "[" * 3000 + "]" * 3000),  # not an object: a prompt of brackets, too long
+             ("cmd", lambda k: '{"cmd": ' + "[" * 5000 + "]" * 5000 + "}")]  # nested too deep: no id to read
+    sent, stop_sent = {}, None
+    for k in range(2000):
+        key, make = kinds[k % len(kinds)]
+        sent[k] = time.time()
+        put(f"egoprimo/g1/{key}", make(k))
+        if k == 1000:
+            stop_sent = time.time()
+            put("egoprimo/g1/cmd", json.dumps({"cmd": "/stop", "id": "stop"}))
+    last_sent = time.time()
+    while len(errors) < 2006 and time.time() < last_sent + 30:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    late = [t - sent[e["id"]] for t, e in errors if isinstance(e.get("id"), int) and t - sent[e["id"]] > 5.0]
+    print(json.dumps({"errors": len(errors), "with_id": sum(isinstance(e.get("id"), int) for _, e in errors),
+                      "ids": sorted(e["id"] for _, e in errors if "id" in e and e["id"] != "stop")[:3] + [
+                          e["error"][:80] for _, e in errors if "id" not in e][:3],
+                      "late": late[:5], "last_answer_after_last_send_s": max(t for t, _ in errors) - last_sent,
+                      "stop_s": stops[0] - stop_sent if stops else None,
+                      "messages": sorted({e["error"][:200] for _, e in errors})}))
+    z.close()
+''')
+
+
+@pytest.mark.slow
+def test_image_bombs_and_malformed_payloads_neither_stall_the_answers_nor_stop(network_session, tmp_path):
+    """Six PNGs whose headers say 8000 x 8000, then 2,000 malformed payloads with /stop among them:
+    every payload is answered within 5 s of being sent (with its id where it has one), /stop acts
+    within 0.5 s, and nothing reaches the terminal's escape sequences or a traceback."""
+    session, bridge, port, _ = network_session
+    ticks_before = session.ticks
+    report = run_client(tmp_path, BOMB_CLIENT, port, _png_header(8000, 8000).hex())
+    assert report["errors"] == 2006, report
+    assert report["with_id"] == 1500 and report["late"] == [], report  # 6 of 8 kinds carry an id
+    assert report["last_answer_after_last_send_s"] < 5.0, report
+    assert report["stop_s"] is not None and report["stop_s"] < 0.5, report
+    messages = "\n".join(report["messages"])
+    for expected in ("this session's egocentric source is sim", "/steps from Zenoh takes at most 16",
+                     "/quit is the terminal's", "beyond 100 m of the origin", "control characters",
+                     "nested too deep", "prompt too long", '"text" is missing or not a string'):
+        assert expected in messages, (expected, messages)
+    assert session.engine.status().holding and session.running and session.ticks > ticks_before
+    assert session.engine.status().steps == 5  # /steps 100 changed nothing
+
+
+FLOOD_PROMPTS_CLIENT = textwrap.dedent('''
+    import json, sys, time, zenoh
+    port, seconds = sys.argv[1], float(sys.argv[2])
+    z = connect(port)
+    plans = []
+    def on_plan(s):
+        m = json.loads(s.payload.to_bytes())
+        plans.append((time.time(), m["prompt"], m["latency_ms"]))
+    sub = z.declare_subscriber("egoprimo/g1/motion", on_plan)
+    time.sleep(1.0)
+    prompts = ["wave your right hand", "squat down", "raise both hands", "bow", "clap your hands"]
+    start, k = time.time(), 0
+    while time.time() < start + seconds:  # 50 prompts a second
+        z.put("egoprimo/g1/prompt", json.dumps({"text": prompts[k % len(prompts)], "id": k}))
+        k += 1
+        time.sleep(max(0.0, start + k / 50 - time.time()))
+    last = "kick the ball with your left foot"
+    z.put("egoprimo/g1/prompt", last)
+    last_sent = time.time()
+    while time.time() < last_sent + 10 and not any(p == last for _, p, _ in plans):
+        time.sleep(0.01)
+    answered = [t - last_sent for t, p, _ in plans if p == last]
+    print(json.dumps({"sent": k + 1, "plans_during": sum(start < t < last_sent for t, _, _ in plans),
+                      "last_answered_s": answered[0] if answered else None,
+                      "plans_after": [[round(t - last_sent, 3), p, ms] for t, p, ms in plans if t > last_sent - 1]}))
+    z.close()
+''')
+
+
+@pytest.mark.slow
+def test_a_prompt_flood_keeps_plans_coming_and_ends_in_the_last_prompt(network_session, tmp_path):
+    session, _, port, _ = network_session
+    report = run_client(tmp_path, FLOOD_PROMPTS_CLIENT, port, 10.0)
+    assert report["sent"] >= 450, report  # ~50 a second for 10 s
+    assert report["plans_during"] >= 5, report  # plans complete during the flood (each prompt does not cancel the last)
+    assert report["last_answered_s"] is not None and report["last_answered_s"] < 1.0, report
+    assert session.engine.status().prompt == "kick the ball with your left foot"

@@ -534,3 +534,36 @@ def test_a_prompt_flood_keeps_plans_coming_and_ends_in_the_last_prompt(network_s
     assert report["plans_during"] >= 5, report  # plans complete during the flood (each prompt does not cancel the last)
     assert report["last_answered_s"] is not None and report["last_answered_s"] < 1.0, report
     assert session.engine.status().prompt == "kick the ball with your left foot"
+
+
+@pytest.mark.slow
+def test_the_fuzz_benchmarks_payloads_are_each_answered(network_session, tmp_path):
+    """bench/zenoh_fuzz.py's sending side, 16 kinds of malformed payload, against the session:
+    every one answered (matched by id or in order per key), none late, the session running."""
+    from pathlib import Path
+
+    session, bridge, port, _ = network_session
+    script = Path(__file__).parents[1] / "bench" / "zenoh_fuzz.py"
+    out = subprocess.run([sys.executable, str(script), "--client-port", str(port), "--payloads", "480", "--rate", "0"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert len(report["kinds"]) == 16 and report["sent"] == 480, report
+    assert report["answered"] == 480 and report["unmatched_answers"] == 0 and report["late"] == 0, report
+    assert session.running and session.engine.model.alive
+
+
+def test_terminal_echo_shows_control_characters_as_escapes():
+    from app.live_session import terminal_safe
+
+    assert terminal_safe("zenoh > wave\x1b[2J\x07 ok\nnext") == "zenoh > wave\\x1b[2J\\x07 ok\nnext"
+    assert terminal_safe("plain text, été") == "plain text, été"
+
+
+def test_recording_names_never_overwrite(tmp_path):
+    from app.live_session import free_recording_path
+
+    assert free_recording_path(tmp_path, "take.mcap") == tmp_path / "take.mcap"
+    (tmp_path / "take.mcap").write_bytes(b"")
+    (tmp_path / "take-2.mcap").write_bytes(b"")
+    assert free_recording_path(tmp_path, "take.mcap") == tmp_path / "take-3.mcap"

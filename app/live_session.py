@@ -24,8 +24,8 @@ import math
 import os
 import re
 import threading
-import unicodedata
 import time
+import unicodedata
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -190,7 +190,7 @@ class LiveSession:
         self.latest_ego: tuple[float, np.ndarray] | None = None  # (time s, (H, W, 3) uint8) the last ego frame
         self.ticks = 0
         self.walk_warned = False
-        self._hold_reported = False
+        self._holds_reported = 0  # the tracker's holds the user has heard of
 
     # -- life cycle
     def start(self, threaded: bool = True) -> None:
@@ -437,14 +437,12 @@ class LiveSession:
                                "only when started with `egoprimo run --source zenoh`")
 
     def _report_hold(self) -> None:
-        """The tracker refused the reference and holds the pose (robot.live): the engine holds
-        too (no re-plan until a prompt), and the user hears why, once per hold."""
-        if self.tracker.held_reason and not self._hold_reported:
-            self._hold_reported = True
+        """After the tracker started holding the pose on a refused reference (robot.live), or a
+        reset did: the engine holds too (no re-plan until a prompt), and the user hears why, once."""
+        if self.tracker.holds > self._holds_reported:
+            self._holds_reported = self.tracker.holds
             self.engine.hold()
             self.report_error(f"the robot holds its pose: {self.tracker.held_reason} (a prompt moves on)")
-        elif not self.tracker.held_reason:
-            self._hold_reported = False
 
     def _frame(self, t: float, fallen: bool) -> LiveFrame:
         data, state = self.sim.data, self.sim.observe()  # observe() returns copies already
@@ -479,7 +477,6 @@ class LiveSession:
             self.tracker.reset(self.engine.joints_at)
             self._next_camera_s = self.clock_s
             self.say("reset: standing, idle prompt")
-            self._report_hold()
         if self._release_requested.is_set():
             self._release_requested.clear()
             self.tracker.release(self.engine.joints_at)
@@ -505,7 +502,6 @@ class LiveSession:
         if report.fell is not None:
             self.say(f"fall at t={report.fell.time_s:.1f} s ({report.fell.reason}); the robot restarts standing")
             self.tracker.reset(self.engine.joints_at)
-            self._report_hold()
         if t >= self._next_frame_s - 1e-9 or report.fell is not None:
             self.latest_frame = self._frame(t, fallen=report.fell is not None)
             self._next_frame_s = max(self._next_frame_s + 1.0 / FRAME_FPS, t - 0.1)

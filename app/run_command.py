@@ -80,7 +80,10 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     if duration is not None and not duration > 0:
         raise EgoPriMoError(f"--duration must be > 0 simulated seconds, got {duration}")
     lines = parse_script(script) if script is not None else None
-    zenoh_settings = _zenoh_settings(zenoh_config)  # a bad --zenoh-config fails before the model loads
+    from app.zenoh_bridge import default_config, load_config
+
+    # a missing or malformed --zenoh-config fails before the model loads (ZenohBridgeError names the file)
+    zenoh_settings = default_config() if zenoh_config is None else load_config(zenoh_config)
     ckpt_dir = checkpoint or shipped_checkpoint_dir()
     print(f"loading {ckpt_dir} in the model's process ...", flush=True)
     limit_malloc_arenas()  # before the model's process starts: it inherits the setting
@@ -128,14 +131,6 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
         if recorded is not None:
             print(f"recording written: {recorded}", flush=True)
     return 130 if interrupted else 0
-
-
-def _zenoh_settings(config_path: Path | None):
-    """The Zenoh configuration: loopback by default, or --zenoh-config's file (ZenohBridgeError,
-    naming the file and the reason, when it is missing or malformed)."""
-    from app.zenoh_bridge import default_config, load_config
-
-    return default_config() if config_path is None else load_config(config_path)
 
 
 def _start_zenoh(session, robot: str, config, config_path: Path | None, checkpoint: Path):

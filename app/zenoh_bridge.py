@@ -338,7 +338,7 @@ class ZenohBridge:
         self.session = session
         self.robot = robot
         self.prefix = f"egoprimo/{robot}"
-        self.config = config
+        self.config = config if config is not None else default_config()
         self.status_every_s = float(status_every_s)
         self.state_hz = float(state_hz)
         self.checkpoint = str(checkpoint)
@@ -356,13 +356,13 @@ class ZenohBridge:
     @property
     def endpoints(self) -> str:
         """Where this bridge listens / connects (from its configuration)."""
-        return config_endpoints(self.config if self.config is not None else default_config())
+        return config_endpoints(self.config)
 
     def start(self) -> None:
         import zenoh
 
         try:
-            self._zenoh = zenoh.open(self.config if self.config is not None else default_config())
+            self._zenoh = zenoh.open(self.config)
         except Exception as error:  # zenoh raises its own ZError
             raise ZenohBridgeError(f"could not open the Zenoh session ({self.endpoints}): {error} (is another "
                                    "egoprimo listening there? pass --zenoh-config)") from None
@@ -421,7 +421,7 @@ class ZenohBridge:
 
     def _dropped(self, lane: str) -> None:
         key = lane.removesuffix("/urgent")
-        self.session.dropped_inputs[key] = sum(self.dropped.get(k, 0) for k in (key, f"{key}/urgent"))
+        self.session.dropped_inputs[key] = self.session.dropped_inputs.get(key, 0) + 1
         self._error("the oldest queued payload was dropped unread: this key's queue was full; send less often",
                     key, None)
 

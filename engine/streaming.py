@@ -430,7 +430,7 @@ class StreamingEngine:
                           and self._in_flight_prompt != self._prompt
                           and time.perf_counter() - self._last_prompt_wall_s >= self.config.prompt_quiet_s)
             if superseded:
-                self._in_flight_answers_prompt = self._answer_cancellable = False
+                self._answer_cancellable = False
         if superseded:  # the prompts stopped coming: the plan for an earlier one need not finish
             self.model.cancel()
 

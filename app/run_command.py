@@ -87,7 +87,10 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
     ckpt_dir = checkpoint or shipped_checkpoint_dir()
     print(f"loading {ckpt_dir} in the model's process ...", flush=True)
     limit_malloc_arenas()  # before the model's process starts: it inherits the setting
-    session = LiveSession(ModelProcess(ckpt_dir), SessionConfig(), mode=mode, source=source,
+    model = ModelProcess(ckpt_dir)
+    if model.precision_choice is not None:
+        print(f"the model runs {model.precision_choice.describe()}", flush=True)
+    session = LiveSession(model, SessionConfig(), mode=mode, source=source,
                           say=lambda text: print(f"[{session.clock_s:6.2f} s] {text}", flush=True))
     if steps is not None:
         session.engine.set_steps(steps)

@@ -26,13 +26,13 @@ def main() -> None:
     logging.disable(logging.WARNING)  # the controller's per-tick warnings; falls are printed below
     from app.bench_live import PROMPTS
     from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
-    from engine.model_process import InProcessModel, native_bf16
+    from engine.model_process import InProcessModel, faster_precision
     from engine.streaming import StreamConfig, StreamingEngine
     from robot.live import LiveTracker
     from robot.sim import SimulatedG1
 
-    engine = StreamingEngine(InProcessModel(load_checkpoint(shipped_checkpoint_dir()), bf16=native_bf16()),
-                             StreamConfig())
+    checkpoint = load_checkpoint(shipped_checkpoint_dir())
+    engine = StreamingEngine(InProcessModel(checkpoint, bf16=faster_precision(checkpoint).bf16), StreamConfig())
     engine.start(0.0)
     sim = SimulatedG1(realtime=False)
     tracker = LiveTracker(sim)

@@ -40,7 +40,7 @@ def run_client(port: int, seconds: float, rate: float) -> dict:
 
     def on_plan(sample) -> None:
         message = json.loads(sample.payload.to_bytes())
-        plans.append((time.time(), message["prompt"], message["latency_ms"] / 1e3))
+        plans.append((time.time(), message["prompt"], message["task"], message["latency_ms"] / 1e3))
 
     subscriber = z.declare_subscriber("egoprimo/g1/motion", on_plan)
     time.sleep(1.0)
@@ -51,12 +51,16 @@ def run_client(port: int, seconds: float, rate: float) -> dict:
         time.sleep(max(0.0, start + k / rate - time.time()))
     z.put("egoprimo/g1/prompt", LAST)
     end = time.time()
-    while time.time() < end + 10.0 and not any(p == LAST for _, p, _ in plans):
+
+    def answer():  # the generation answering LAST (the forecasts after the last flood's answer carry it too)
+        return next(((t, latency) for t, p, task, latency in plans if t >= end and p == LAST and task == "gen"), None)
+
+    while time.time() < end + 10.0 and answer() is None:
         time.sleep(0.005)
     subscriber.undeclare()
     z.close()
-    answer = next(((t, latency) for t, p, latency in plans if p == LAST), None)
-    return {"sent": k + 1, "plans_during": sum(start < t < end for t, _, _ in plans),
+    answer = answer()
+    return {"sent": k + 1, "plans_during": sum(start < t < end for t, *_ in plans),
             "last_motion_s": None if answer is None else round(answer[0] - end, 3),
             "last_plan_start_s": None if answer is None else round(answer[0] - answer[1] - end, 3),
             "last_plan_sampling_s": None if answer is None else round(answer[1], 3)}

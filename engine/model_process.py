@@ -9,8 +9,8 @@
 
 Both do the same thing, `engine.generate.generate_motion` and the egocentric image
 encoder, with the same arguments and results. `ModelProcess` runs them in a child
-process (spawned, one torch thread by default; bfloat16 autocast where the CPU multiplies
-bf16 natively, AMX or AVX-512 BF16: 10-30 % faster here) and talks to it over a pipe: the control
+process (spawned, one torch thread by default; bfloat16 autocast where it is faster than
+float32, which the child times at start: see `faster_precision`) and talks to it over a pipe: the control
 loop's Python (placo, MuJoCo, retargeting) and the model's then never wait for one
 interpreter lock, and the model has about one of the two cores to itself. Calls from
 several threads are served one at a time, in the order they arrive. A request the model
@@ -25,10 +25,12 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import statistics
 import threading
 import time
 import traceback
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
@@ -41,20 +43,49 @@ from engine.errors import EgoPriMoError
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 180.0  # loading torch, the checkpoint and both encoders on a busy machine
-PRECISIONS = ("auto", "float32", "bfloat16")  # auto: bfloat16 where the device multiplies it natively
+PRECISIONS = ("auto", "float32", "bfloat16")  # auto: whichever faster_precision times faster
 
 
-def native_bf16(device: str = "cpu") -> bool:
-    """True where bfloat16 matrix products are native: a CUDA GPU, or a CPU with AMX or
-    AVX-512 BF16 (oneDNN says). Elsewhere bf16 is emulated, slower than float32."""
-    import torch
+PRECISION_PROBE = dict(steps=2, duration_s=3.0, guidance=1.0)  # a 3 s answer's window, two passes
+PRECISION_PROBE_REPEATS = 3
 
-    if str(device).startswith("cuda"):
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    try:
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        return False
+
+@dataclass(frozen=True)
+class PrecisionChoice:
+    """What `faster_precision` chose, and the times it chose from (ms, medians)."""
+
+    bf16: bool
+    float32_ms: float
+    bfloat16_ms: float
+
+    def describe(self) -> str:
+        chosen = "bfloat16 autocast" if self.bf16 else "float32"
+        return f"{chosen} (a probe window: float32 {self.float32_ms:.0f} ms, bfloat16 {self.bfloat16_ms:.0f} ms)"
+
+
+def faster_precision(checkpoint) -> PrecisionChoice:
+    """Time the network on one probe window in float32 and under bfloat16 autocast (in
+    turn, PRECISION_PROBE_REPEATS times each, after a warm-up) and choose the faster.
+
+    Where bf16 matrix units are native (AMX, AVX-512 BF16, a CUDA GPU) bf16 wins; where
+    oneDNN emulates bf16 (AVX-512 without BF16: it still reports bf16 "supported") it is
+    about 2x slower than float32, so no CPU flag decides this, the clock does."""
+    from engine.generate import generate_motion
+
+    def timed(bf16: bool) -> float:
+        started = time.perf_counter()
+        generate_motion(checkpoint, None, None, task="gen", bf16=bf16, **PRECISION_PROBE)
+        return time.perf_counter() - started
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Mismatch dtype between input and weight")
+        timed(False), timed(True)  # warm-up: first calls allocate and pick kernels
+        times = {False: [], True: []}
+        for _ in range(PRECISION_PROBE_REPEATS):
+            for bf16 in (False, True):
+                times[bf16].append(timed(bf16))
+    f32, bf = (1e3 * statistics.median(times[key]) for key in (False, True))
+    return PrecisionChoice(bf16=bf < f32, float32_ms=f32, bfloat16_ms=bf)
 
 
 class ModelProcessError(EgoPriMoError, RuntimeError):
@@ -138,7 +169,8 @@ class ModelProcess:
         self.checkpoint_dir = Path(checkpoint_dir)
         self.torch_threads = int(torch_threads)
         self.device = device
-        self.bf16 = precision == "bfloat16" or precision == "auto" and native_bf16(device)
+        self.precision = precision  # "auto" becomes float32 or bfloat16 once the child has timed both
+        self.precision_choice: PrecisionChoice | None = None  # what "auto" chose, and from which times
         self.model_config = read_model_config(self.checkpoint_dir)  # a bad folder fails here, clearly
         self._lock = threading.Lock()
         self._process = None
@@ -159,6 +191,11 @@ class ModelProcess:
     def encode_image(self, image: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 RGB -> (1280,) float32 pooled EfficientNet-Lite0 features, in the child."""
         return self._call("encode_image", np.ascontiguousarray(image))
+
+    @property
+    def bf16(self) -> bool:
+        """The child runs the network under bfloat16 autocast."""
+        return self.precision == "bfloat16"
 
     @property
     def pid(self) -> int | None:
@@ -191,7 +228,7 @@ class ModelProcess:
         parent, child = context.Pipe(duplex=True)
         process = context.Process(target=_serve, name="egoprimo-model", daemon=True,
                                   args=(child, str(self.checkpoint_dir), self.torch_threads, self.device,
-                                        self._numbers.cancel_below, self.bf16))
+                                        self._numbers.cancel_below, self.precision))
         process.start()
         child.close()
         if not parent.poll(READY_TIMEOUT_S):
@@ -210,6 +247,10 @@ class ModelProcess:
             process.join(timeout=5.0)
             raise ModelProcessError(f"the model process could not load {self.checkpoint_dir}: {reply[2]}")
         self._process, self._conn = process, parent
+        if reply[1] is not None:  # "auto" resolved: a restarted child keeps the choice, unprobed
+            self.precision_choice = reply[1]
+            self.precision = "bfloat16" if reply[1].bf16 else "float32"
+            log.info("the model process runs %s", reply[1].describe())
 
     def _call(self, name: str, *args):
         with self._lock:
@@ -238,8 +279,9 @@ class ModelProcess:
         raise ModelProcessError(f"{name} failed in the model process: {reply[2]}")
 
 
-def _serve(conn, checkpoint_dir: str, torch_threads: int, device: str, cancel_below, bf16: bool) -> None:
-    """The child: load once, then answer requests until "close" or the parent goes away."""
+def _serve(conn, checkpoint_dir: str, torch_threads: int, device: str, cancel_below, precision: str) -> None:
+    """The child: load once (for precision "auto", time both and choose), then answer
+    requests until "close" or the parent goes away."""
     try:
         import torch
 
@@ -247,11 +289,14 @@ def _serve(conn, checkpoint_dir: str, torch_threads: int, device: str, cancel_be
         from engine.checkpoint import load_checkpoint
         from engine.encoders import TextEncoder
 
-        model = InProcessModel(load_checkpoint(checkpoint_dir, device=device), text_encoder=TextEncoder(), bf16=bf16)
+        checkpoint = load_checkpoint(checkpoint_dir, device=device)
+        choice = faster_precision(checkpoint) if precision == "auto" else None
+        bf16 = choice.bf16 if choice is not None else precision == "bfloat16"
+        model = InProcessModel(checkpoint, text_encoder=TextEncoder(), bf16=bf16)
     except BaseException as error:  # report why, then exit
         conn.send(("failed", None, f"{type(error).__name__}: {error}"))
         return
-    conn.send(("ready",))
+    conn.send(("ready", choice))
     numbers = _CallNumbers(cancel_below)
 
     def generate(number, prompt, clip, options):

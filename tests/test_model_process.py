@@ -90,7 +90,11 @@ def test_bf16_autocast_moves_the_motion_millimetres_not_more():
 
 
 def test_a_closed_model_process_refuses_calls_and_starts_nothing():
-    model = ModelProcess(shipped_checkpoint_dir())
+    model = ModelProcess(shipped_checkpoint_dir())  # precision "auto": the child times both and keeps the faster
+    choice = model.precision_choice
+    assert choice is not None and choice.float32_ms > 0 and choice.bfloat16_ms > 0
+    assert choice.bf16 == (choice.bfloat16_ms < choice.float32_ms) == model.bf16
+    assert model.precision == ("bfloat16" if choice.bf16 else "float32")
     pid = model.pid
     model.close()
     assert model.pid is None and not os.path.exists(f"/proc/{pid}")  # ended and reaped

@@ -504,7 +504,7 @@ FLOOD_PROMPTS_CLIENT = textwrap.dedent('''
     plans = []
     def on_plan(s):
         m = json.loads(s.payload.to_bytes())
-        plans.append((time.time(), m["prompt"], m["latency_ms"] / 1e3))
+        plans.append((time.time(), m["prompt"], m["task"], m["latency_ms"] / 1e3))
     sub = z.declare_subscriber("egoprimo/g1/motion", on_plan)
     time.sleep(1.0)
     prompts = ["wave your right hand", "squat down", "raise both hands", "bow", "clap your hands"]
@@ -516,13 +516,15 @@ FLOOD_PROMPTS_CLIENT = textwrap.dedent('''
     last = "kick the ball with your left foot"
     z.put("egoprimo/g1/prompt", last)
     last_sent = time.time()
-    while time.time() < last_sent + 10 and not any(p == last for _, p, _ in plans):
+    def answered():  # the generation for the last prompt (forecasts after it carry its prompt too)
+        return next(((t, s) for t, p, task, s in plans if t >= last_sent and p == last and task == "gen"), None)
+    while time.time() < last_sent + 10 and answered() is None:
         time.sleep(0.01)
-    answer = next(((t, sampling_s) for t, p, sampling_s in plans if p == last), None)
-    print(json.dumps({"sent": k + 1, "plans_during": sum(start < t < last_sent for t, _, _ in plans),
+    answer = answered()
+    print(json.dumps({"sent": k + 1, "plans_during": sum(start < t < last_sent for t, *_ in plans),
                       "last_answered_s": None if answer is None else answer[0] - last_sent,
                       "last_plan_started_s": None if answer is None else answer[0] - answer[1] - last_sent,
-                      "plans_after": [[round(t - last_sent, 3), p, s] for t, p, s in plans if t > last_sent - 1]}))
+                      "plans_after": [[round(t - last_sent, 3), p, s] for t, p, _, s in plans if t > last_sent - 1]}))
     z.close()
 ''')
 
@@ -533,9 +535,10 @@ def test_a_prompt_flood_keeps_plans_coming_and_ends_in_the_last_prompt(network_s
     report = run_client(tmp_path, FLOOD_PROMPTS_CLIENT, port, 10.0)
     assert report["sent"] >= 450, report  # ~50 a second for 10 s
     assert report["plans_during"] >= 5, report  # plans complete during the flood (each prompt does not cancel the last)
-    # the last prompt is planned as soon as the flood is over (the quiet time, 0.1 s, and a cancelled model call);
-    # the plan's own sampling (0.7-1.2 s here) is the model's speed: bench/prompt_flood.py measures the sum
+    # the last prompt is planned as soon as the flood is over (the quiet time, 0.1 s, and a cancelled model call),
+    # and its motion arrives within 1 s of the flood's end (bench/prompt_flood.py: median 0.67 s, max 0.81 s here)
     assert report["last_answered_s"] is not None and report["last_plan_started_s"] < 0.5, report
+    assert report["last_answered_s"] < 1.0, report
     assert session.engine.status().prompt == "kick the ball with your left foot"
 
 

@@ -5,6 +5,7 @@ the same moments. Prints each fall with the prompt it happened under and the
 controller's last message; a reproducer for the controller's work (issue 7).
 
     python bench/live_falls.py --duration 150        # ~5 min on 2 cores
+    python bench/live_falls.py --idle --duration 600 # no input at all: does standing hold?
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--duration", type=float, default=150.0, help="simulated seconds")
     parser.add_argument("--every", type=float, default=5.0, help="a new prompt every this many seconds")
+    parser.add_argument("--idle", action="store_true", help="no prompts: the idle prompt's forecasts only")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
@@ -43,7 +45,7 @@ def main() -> None:
             t = tracker.clock_s
             before = engine.status().replans
             engine.advance(t)
-            if t >= next_prompt:
+            if t >= next_prompt and not args.idle:
                 prompt = PROMPTS[k % len(PROMPTS)]
                 k += 1
                 next_prompt += args.every

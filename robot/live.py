@@ -11,9 +11,9 @@ Stand-in, labelled: the live loop keeps both feet planted. The joints, the torso
 CoM height follow the reference (waves, reaches, squats, bows), but a reference that walks
 or turns is not stepped yet (robot.stepping plans walks of known clips; planning one takes
 0.2-3 s, so the live loop must plan off the control thread first): the reference is moved
-so that its feet stay where they were, and the robot follows its posture in place.
-`walking_reference` turns True once the reference's feet have moved `walk_warning_m`, so
-the app can say so. The reference the motors see is also held to what the controller can
+and turned so that its feet stay, and point, where they were, and the robot follows its
+posture in place. `walking_reference` turns True once the reference's feet have moved
+`walk_warning_m` or turned `turn_warning_deg`, so the app can say so. The reference the motors see is also held to what the controller can
 follow in place (LiveConfig): no joint faster than 4 rad/s, the CoM at most 0.2 m below
 standing (the legs bend only that deep), the torso leaned at most 40 degrees; `speed_limited_ticks` counts the slowed ticks.
 
@@ -53,12 +53,14 @@ REFERENCE_FPS = 30.0
 LEGS = slice(0, 12)  # hips, knees, ankles of both legs in JOINT_NAMES order
 SOLVE_TIMES_KEPT = 2500  # the controller's QP solve times kept (10 s at 250 Hz)
 SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
+SMPL_LEFT_FOOT, SMPL_RIGHT_FOOT = 10, 11  # the balls of the feet: ankle -> foot is where a foot points
 
 
 @dataclass(frozen=True)
 class LiveConfig:
     ramp_in_s: float = 0.5  # from the stand pose to the reference after a (re)start
     walk_warning_m: float = 0.25  # the reference's feet this far from where they started: it walks
+    turn_warning_deg: float = 20.0  # ... or turned this far: it turns
     max_joint_speed_rad_s: float = 4.0  # the reference the motors see moves no joint faster than this
     max_squat_m: float = 0.2  # the CoM target goes at most this far below standing (deeper squats sank, fell)
     max_torso_tilt_deg: float = 40.0  # the torso target leans at most this far from upright
@@ -95,7 +97,7 @@ class LiveTracker:
         self.holds = 0
         self._frames: dict[int, tuple[np.ndarray, float, np.ndarray]] = {}  # frame -> (q, CoM z, R_torso)
         self._started_s = 0.0
-        self._feet0_xy: np.ndarray | None = None
+        self._feet0: tuple[np.ndarray, float] | None = None  # the reference's feet at the (re)start: midpoint xy, heading
 
     @property
     def clock_s(self) -> float:
@@ -151,7 +153,7 @@ class LiveTracker:
     def _take_up_reference(self, joints_at: Callable[[float], np.ndarray]) -> None:
         """The retargeter restarted at the reference's current frame, and the ramp-in from now."""
         k = self._frame_at(self.clock_s)
-        self._feet0_xy = None
+        self._feet0 = None
         joints0 = self._planted(check_joints(joints_at(k / REFERENCE_FPS)[None])[0])
         self.retargeter.reset(joints0)
         robot = self.retargeter.robot
@@ -262,17 +264,24 @@ class LiveTracker:
         self._frames[k] = self._read_retargeter()
 
     def _planted(self, joints: np.ndarray) -> np.ndarray:
-        """The reference moved so its feet stay where they were at reset: the feet are
-        planted, so the body's posture over its feet is what the robot can follow (a
-        shuffle of the feet, kept, would lean the robot over its planted soles)."""
+        """(24, 3) the reference moved and turned about z so that its feet stay where, and
+        point where, they were at the (re)start: the feet are planted, so the body's posture
+        over its feet is what the robot can follow. A shuffle of the feet, kept, would lean
+        the robot over its planted soles; a turn of the whole body, kept, would twist the
+        torso target against the planted feet until the soles spin on the floor (a "stand
+        still" reference drifts ~35 deg in 90 s, and that felled an idle robot)."""
         feet_xy = 0.5 * (joints[SMPL_LEFT_ANKLE, :2] + joints[SMPL_RIGHT_ANKLE, :2])
-        if self._feet0_xy is None:
-            self._feet0_xy = feet_xy
-        drift = feet_xy - self._feet0_xy
-        if np.linalg.norm(drift) >= self.config.walk_warning_m:
+        heading = feet_heading_rad(joints)
+        if self._feet0 is None:
+            self._feet0 = (feet_xy, heading)
+        feet0_xy, heading0 = self._feet0
+        turn = (heading - heading0 + math.pi) % (2 * math.pi) - math.pi
+        if (np.linalg.norm(feet_xy - feet0_xy) >= self.config.walk_warning_m
+                or abs(turn) >= math.radians(self.config.turn_warning_deg)):
             self.walking_reference = True
+        R_back = rot.rotation_about_z(-turn)[:2, :2]
         out = joints.copy()
-        out[:, :2] -= drift
+        out[:, :2] = (joints[:, :2] - feet_xy) @ R_back.T + feet0_xy
         return out
 
     def _read_retargeter(self) -> tuple[np.ndarray, float, np.ndarray]:
@@ -284,6 +293,16 @@ class LiveTracker:
         R_torso = _tilt_limited(R_align @ robot.get_T_world_frame("torso_link")[:3, :3],
                                 self.config.max_torso_tilt_deg)
         return np.asarray(frame.joint_pos, float).copy(), float(robot.com_world()[2]), R_torso
+
+
+def feet_heading_rad(joints: np.ndarray) -> float:
+    """The way SMPL joints' (24, 3) feet point (rad about z, 0 = +x): the circular mean of
+    both feet's ankle -> ball directions. A kick or a twist of the hips barely moves it;
+    a turn of the whole body, or a step, does."""
+    directions = joints[[SMPL_LEFT_FOOT, SMPL_RIGHT_FOOT], :2] - joints[[SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE], :2]
+    directions /= np.maximum(np.linalg.norm(directions, axis=-1, keepdims=True), 1e-9)
+    mean = directions.sum(axis=0)
+    return float(math.atan2(mean[1], mean[0]))
 
 
 def _tilt_limited(R_world: np.ndarray, max_tilt_deg: float) -> np.ndarray:

@@ -129,3 +129,30 @@ def test_a_squat_deeper_than_the_robot_holds_is_followed_to_the_limit(sim):
     drop_m = com_z[-1] - com_z[int(0.7 / tracker.dt_s)]
     assert -0.3 < drop_m < -0.1, f"the CoM went {drop_m:.2f} m"  # it squats, to about the limit
     assert tracker.falls == 0
+
+
+def test_a_reference_that_turns_on_the_spot_does_not_twist_the_planted_robot(sim):
+    """A whole-body turn (90 deg in 3 s, the model's "stand still" drifts ~35 deg in 90 s) is
+    turned back onto the planted feet: the torso target keeps the feet's heading, the soles do
+    not spin on the floor, and the tracker says the reference turns."""
+    from engine import rotations as rot
+    from robot.live import feet_heading_rad
+    from robot.retarget import yaw_of
+
+    down = _pose(False)
+
+    def turned(t_s: float) -> np.ndarray:
+        yaw = np.radians(90.0) * min(max(t_s - 0.5, 0.0) / 3.0, 1.0)
+        return down @ rot.rotation_about_z(yaw).T
+
+    assert abs(feet_heading_rad(turned(5.0)) - feet_heading_rad(down) - np.radians(90.0)) < 1e-6
+    tracker = LiveTracker(sim)
+    tracker.reset(turned)
+    soles0 = [yaw_of(tracker.controller.robot.get_T_world_frame(f)[:3, :3]) for f in ("left_foot", "right_foot")]
+    while tracker.clock_s < 5.0:
+        assert tracker.tick(turned).fell is None
+    soles = [yaw_of(tracker.controller.robot.get_T_world_frame(f)[:3, :3]) for f in ("left_foot", "right_foot")]
+    assert max(abs(np.degrees(a - b)) for a, b in zip(soles, soles0)) < 3.0
+    torso_yaw = yaw_of(tracker.controller.robot.get_T_world_frame("torso_link")[:3, :3])
+    assert abs(np.degrees(torso_yaw)) < 10.0
+    assert tracker.walking_reference and tracker.falls == 0

@@ -37,3 +37,7 @@ class SourceFormatError(FileFormatError):
 
 class CheckpointError(FileFormatError):
     """A model checkpoint folder is missing a file, of an unknown version, or does not fit its config."""
+
+
+class SceneFileError(FileFormatError):
+    """A scene file (JSON, engine.scene_file) is missing or malformed, or its objects do not fit the world."""

@@ -19,7 +19,10 @@ its bounding box `size`):
            seat's upper surface is `CHAIR_SEAT_FRACTION` of the height above the
            chair's bottom (`seat_height_m`).
 Objects are static by default (welded to the world); `build_*(..., free_kinds=
-("ball", "box"))` gives balls and boxes a free joint and a plausible mass.
+("ball", "box"))` gives balls and boxes a free joint and a plausible mass, and a scene
+may say object by object which are free (`Scene.free`, which wins over free_kinds). A
+free ball is a size-5 football (`FREE_BODY_MASS_KG`, rolling friction
+`BALL_FRICTION`): kicked at 2 m/s it rolls about 2.4 m and stops within 5 s.
 
 Adding bodies (the robot, the egocentric renderer's capsule person):
 - MJCF text: `build_scene_xml(scene, extra_bodies_xml=..., extra_assets_xml=...)`
@@ -53,7 +56,11 @@ if TYPE_CHECKING:  # pragma: no cover
 
 OBJECT_KINDS: tuple[str, ...] = ("ball", "box", "table", "shelf", "chair")
 FREE_KINDS_ALLOWED: tuple[str, ...] = ("ball", "box")
-FREE_BODY_MASS_KG: dict[str, float] = {"ball": 0.45, "box": 1.5}  # a football, a filled carton
+FREE_BODY_MASS_KG: dict[str, float] = {"ball": 0.43, "box": 1.5}  # a size-5 football (410-450 g), a filled carton
+# sliding, torsional (m) and rolling (m) friction of a free ball, condim 6 (contacts take the larger of two
+# geoms' coefficients): rolling 0.008 m decelerates a rolling 0.22 m ball by ~0.5 m/s^2, so one kicked at
+# 2 m/s rolls ~2.4 m and stops in ~4.8 s (carpet-like; 0.002 rolled 9 m in 8 s and on)
+BALL_FRICTION: tuple[float, float, float] = (0.8, 0.02, 0.008)
 TEXTURE_BUILTINS: tuple[str, ...] = ("checker", "gradient", "flat")
 CHAIR_SEAT_FRACTION = 0.5  # seat upper surface above the chair's bottom, fraction of its height
 WALL_NAMES: tuple[str, ...] = ("wall_px", "wall_nx", "wall_py", "wall_ny")  # at +x, -x, +y, -y
@@ -171,16 +178,41 @@ class Room:
 
 @dataclass(frozen=True)
 class Scene:
-    """Objects in a room. `objects` may be given as any iterable of SceneObject."""
+    """Objects in a room. `objects` may be given as any iterable of SceneObject.
+
+    free: one bool per object, which are free bodies (only balls and boxes can be); None
+    leaves it to the builders' `free_kinds`."""
 
     objects: tuple[SceneObject, ...] = ()
     room: Room = field(default_factory=Room)
+    free: tuple[bool, ...] | None = None
 
     def __post_init__(self):
         objects = tuple(self.objects)
         for i, obj in enumerate(objects):
             _validate_object(obj, i)
         object.__setattr__(self, "objects", objects)
+        if self.free is not None:
+            free = tuple(bool(f) for f in self.free)
+            if len(free) != len(objects):
+                raise ValueError(f"Scene.free must hold one bool per object ({len(objects)}), got {len(free)}")
+            for i, (obj, is_free) in enumerate(zip(objects, free)):
+                if is_free and obj.kind not in FREE_KINDS_ALLOWED:
+                    raise ValueError(f"scene object {i} ({obj.kind!r}) cannot be a free body; only "
+                                     f"{FREE_KINDS_ALLOWED} can")
+            object.__setattr__(self, "free", free)
+
+    def free_flags(self, free_kinds: Iterable[str] = ()) -> tuple[bool, ...]:
+        """Which objects are free bodies: `free` where the scene says, else those of `free_kinds`."""
+        if self.free is not None:
+            return self.free
+        kinds = _check_free_kinds(free_kinds)
+        return tuple(obj.kind in kinds for obj in self.objects)
+
+
+def object_body_name(index: int, obj: SceneObject) -> str:
+    """The MuJoCo body (and the name everywhere else: poses, recordings, the view) of object `index`."""
+    return f"obj{index}_{obj.kind}"
 
 
 def _tuple(value):
@@ -382,7 +414,7 @@ def _room_geoms_xml(room: Room) -> str:
 
 
 def _object_xml(index: int, obj: SceneObject, free: bool) -> str:
-    name = f"obj{index}_{obj.kind}"
+    name = object_body_name(index, obj)
     lines = [f'<body name="{name}" pos="{mjcf_floats(*obj.pos)}" quat="{mjcf_floats(*obj.quat_wxyz)}">']
     if free:
         lines.append(f'  <freejoint name="{name}_free"/>')
@@ -393,7 +425,7 @@ def _object_xml(index: int, obj: SceneObject, free: bool) -> str:
         if free:
             extra = f' mass="{FREE_BODY_MASS_KG[obj.kind] / len(parts):.6g}"'
             if obj.kind == "ball":
-                extra += ' condim="6" friction="0.8 0.02 0.002"'  # rolls, and stops rolling
+                extra += f' condim="6" friction="{mjcf_floats(*BALL_FRICTION)}"'  # rolls, and stops rolling
         lines.append(f'  <geom name="{name}_{part.name}" type="{part.type}" pos="{mjcf_floats(*part.pos)}" '
                      f'size="{mjcf_floats(*part.half)}" rgba="{mjcf_floats(*rgba)}"{extra}/>')
     lines.append("</body>")
@@ -419,17 +451,18 @@ def build_scene_xml(
 
     extra_bodies_xml: MJCF pasted inside <worldbody> after the room and objects.
     extra_assets_xml: MJCF pasted inside <asset>.
-    free_kinds: object kinds ("ball", "box") made free bodies instead of static geoms.
+    free_kinds: object kinds ("ball", "box") made free bodies instead of static geoms
+        (unless the scene's own `free` says object by object).
     offscreen_size: (width, height) px of MuJoCo's offscreen framebuffer, at least
         the largest image a `mujoco.Renderer` will render from this model.
     Cameras clip at 1 cm (hands close to the eyes stay visible) and beyond the room.
     """
-    free = _check_free_kinds(free_kinds)
+    free = scene.free_flags(free_kinds)
     room = scene.room
     diag = float(np.hypot(*room.size_m))
     extent = max(1.0, diag / 2)
     znear_m, zfar_m = 0.01, diag + 10.0
-    objects = "\n    ".join(_object_xml(i, obj, obj.kind in free) for i, obj in enumerate(scene.objects))
+    objects = "\n    ".join(_object_xml(i, obj, free[i]) for i, obj in enumerate(scene.objects))
     cx, cy = room.center_xy
     return f"""<mujoco model="egoprimo_scene">
   <compiler angle="radian" autolimits="true"/>

@@ -40,7 +40,7 @@ import numpy as np
 
 from engine import rotations as rot
 from engine.errors import EgoPriMoError
-from engine.scene import Scene, build_spec, import_mujoco
+from engine.scene import Scene, build_spec, import_mujoco, object_body_name
 from engine.synth.world import CameraMount
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -363,6 +363,22 @@ def actuator_indices(model: mujoco.MjModel) -> np.ndarray:
     if min(ids) < 0:
         raise KeyError(f"the model lacks motors for {[n for n, i in zip(JOINT_NAMES, ids) if i < 0]}")
     return np.array(ids, dtype=np.int64)
+
+
+def scene_object_indices(model: mujoco.MjModel, scene: Scene) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """The scene's objects in a model built from it: (names `obj{i}_{kind}`, (n,) body ids,
+    (n,) qpos addresses of their free joints, -1 for a static object)."""
+    mujoco = import_mujoco()
+    names = tuple(object_body_name(i, obj) for i, obj in enumerate(scene.objects))
+    bodies, qpos = [], []
+    for name in names:
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if body < 0:
+            raise KeyError(f"the model has no body {name!r}: was it built from this scene?")
+        joint = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}_free")
+        bodies.append(body)
+        qpos.append(int(model.jnt_qposadr[joint]) if joint >= 0 else -1)
+    return names, np.array(bodies, dtype=np.int64), np.array(qpos, dtype=np.int64)
 
 
 def foot_geom_ids(model: mujoco.MjModel) -> np.ndarray:

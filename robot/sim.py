@@ -10,6 +10,7 @@ Torques are N m in JOINT_NAMES order; state is world frame, z up, quaternions wx
         robot.act(robot.pd_torques(robot.stand_joint_pos_rad))
         robot.step()                                # one 2 ms physics step
     frame = robot.render_head_camera(128, 128)      # (128, 128, 3) uint8
+    poses = robot.object_poses()                    # {"obj3_ball": (7,) position m + quat wxyz, ...}
 """
 
 from __future__ import annotations
@@ -124,9 +125,10 @@ class PDGains:
 
 
 class SimulatedG1(Robot):
-    """The G1 in MuJoCo: 2 ms steps, torque motors, the head camera.
+    """The G1 in MuJoCo: 2 ms steps, torque motors, the head camera, the scene's objects.
 
-    scene: the world (engine.scene.Scene; default an empty room). realtime: `step`
+    scene: the world (engine.scene.Scene, e.g. robot.world.resolve_scene("default");
+    default an empty room; balls and boxes are free bodies unless the scene says). realtime: `step`
     sleeps so simulated time keeps pace with the wall clock (`real_time_factor`
     says how well). gains: the PD gains `pd_torques` uses by default. Holds GL
     contexts once it has rendered: `close()` it, or use it as a context manager."""
@@ -149,6 +151,8 @@ class SimulatedG1(Robot):
         self._base_dof = int(self.model.jnt_dofadr[base])
         self._base_body = mj.mj_name2id(self.model, mj.mjtObj.mjOBJ_BODY, g1.BASE_BODY)
         self._head_camera = mj.mj_name2id(self.model, mj.mjtObj.mjOBJ_CAMERA, g1.HEAD_CAMERA)
+        self.object_names, self._object_bodies, self._object_qpos = g1.scene_object_indices(self.model, self.scene)
+        self._free_objects = np.flatnonzero(self._object_qpos >= 0)
         self.torque_limits_nm = self.model.actuator_ctrlrange[self._ctrl_idx, 1].copy()  # (29,)
         self.stand_joint_pos_rad = self.model.key_qpos[self._key, self._qpos_idx].copy()  # (29,)
         self._renderers: dict[tuple[int, int], object] = {}
@@ -157,7 +161,8 @@ class SimulatedG1(Robot):
     # -- the Robot interface
 
     def reset(self) -> None:
-        """The `stand` keyframe: pose, zero velocities, zero torques, time 0."""
+        """The `stand` keyframe: pose, zero velocities, zero torques, time 0; the scene's
+        objects back where the scene puts them, at rest."""
         self._mujoco.mj_resetDataKeyframe(self.model, self.data, self._key)
         self._mujoco.mj_forward(self.model, self.data)
         self._restart_clock()
@@ -221,6 +226,17 @@ class SimulatedG1(Robot):
                 time.sleep(ahead_s)
             elif ahead_s < -MAX_PACING_LAG_S:
                 self._pace_wall, self._pace_sim = time.perf_counter(), float(self.data.time)
+
+    def object_poses(self) -> dict[str, np.ndarray]:
+        """Every scene object's pose now: name (`obj{i}_{kind}`, engine.scene.object_body_name)
+        -> (7,) position m + quat wxyz, world frame. Free bodies from their joints (exact after
+        any step), static ones where they stand. ~10 us for a few objects."""
+        d = self.data
+        poses = np.concatenate([d.xpos[self._object_bodies], d.xquat[self._object_bodies]], axis=1)  # (n, 7)
+        for k in self._free_objects:
+            adr = self._object_qpos[k]
+            poses[k] = d.qpos[adr:adr + 7]
+        return dict(zip(self.object_names, poses))
 
     def pd_torques(self, q_target_rad: np.ndarray, kp: np.ndarray | None = None,
                    kd: np.ndarray | None = None) -> np.ndarray:

@@ -12,7 +12,7 @@ import pytest
 from engine import rotations as rot
 from engine.data.clip import SceneObject
 from engine.scene import (
-    CHAIR_SEAT_FRACTION, FREE_BODY_MASS_KG, OBJECT_KINDS, Room, Scene, Surface, WALL_NAMES, build_model,
+    BALL_FRICTION, CHAIR_SEAT_FRACTION, FREE_BODY_MASS_KG, OBJECT_KINDS, Room, Scene, Surface, WALL_NAMES, build_model,
     build_scene_xml, build_spec, object_parts, random_room, seat_height_m, shelf_board_heights_m,
     table_top_height_m,
 )
@@ -73,6 +73,29 @@ def test_balls_and_boxes_can_be_free_bodies_that_fall_and_rest():
     assert data.xpos[ball_body][2] == pytest.approx(0.11, abs=0.01)
     box_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "obj1_box")
     assert data.xpos[box_body][2] == pytest.approx(0.10, abs=0.01)
+
+
+def test_a_scene_says_object_by_object_which_are_free():
+    ball, box = OBJECTS["ball"], OBJECTS["box"]
+    model, _ = compiled(Scene([ball, box, OBJECTS["table"]], free=(False, True, False)), free_kinds=("ball", "box"))
+    assert model.njnt == 1 and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "obj1_box_free") >= 0
+    assert Scene([ball, box]).free_flags(("ball",)) == (True, False)
+    with pytest.raises(ValueError, match=r"scene object 1 \('table'\) cannot be a free body"):
+        Scene([ball, OBJECTS["table"]], free=(True, True))
+    with pytest.raises(ValueError, match=r"one bool per object \(2\), got 1"):
+        Scene([ball, box], free=(True,))
+
+
+def test_a_free_ball_is_a_football_that_rolls():
+    ball = SceneObject("ball", (0.0, 0.0, 0.11), size=(0.22,) * 3)
+    model, data = compiled(Scene([ball]), free_kinds=("ball",))
+    geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "obj0_ball_ball")
+    assert model.geom_condim[geom] == 6 and tuple(model.geom_friction[geom]) == pytest.approx(BALL_FRICTION)
+    assert 0.41 <= model.body_mass[model.geom_bodyid[geom]] <= 0.45  # size 5: 410-450 g
+    data.qvel[0] = 2.0
+    for _ in range(int(6.0 / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    assert 1.5 < data.qpos[0] < 3.5 and np.abs(data.qvel[:3]).max() < 0.005  # rolled ~2.4 m and stopped
 
 
 def test_only_balls_and_boxes_may_be_free():

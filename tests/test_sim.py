@@ -171,3 +171,19 @@ def test_culling_meshes_outside_the_view_leaves_the_pixels_as_they_were(fresh, c
             assert 0 < dropped < meshes  # something is culled, and not everything (the head's own mesh holds the camera)
     finally:
         plain.close()
+
+
+def test_object_poses_name_every_scene_object_cheaply(fresh):
+    poses = fresh.object_poses()
+    assert list(poses) == list(fresh.object_names) == ["obj0_ball"]
+    np.testing.assert_allclose(poses["obj0_ball"], [*BALL_CENTRE_M, 1, 0, 0, 0])
+    fresh.step(50)  # the free ball falls: its pose comes from its joint, current after every step
+    address = fresh._object_qpos[0]
+    np.testing.assert_array_equal(fresh.object_poses()["obj0_ball"], fresh.data.qpos[address:address + 7])
+    assert fresh.object_poses()["obj0_ball"][2] < BALL_CENTRE_M[2] - 0.05
+    start = time.perf_counter()
+    for _ in range(300):
+        fresh.object_poses()
+    assert (time.perf_counter() - start) / 300 < 1e-3  # the live loop reads them at 30 Hz
+    with SimulatedG1(realtime=False) as empty:
+        assert empty.object_poses() == {} and empty.object_names == ()

@@ -130,7 +130,9 @@ def bench_control(repeats: int) -> dict[str, float]:
     placo dynamics QP at 250 Hz, physics at 500 Hz) while the head camera renders its
     128x128 view at 10 fps, as the app will: the QP's median solve time and the closed
     loop's real-time factor (simulated s per wall s), standing for 2 s (quick) or 5 s."""
-    from robot.control import WholeBodyController, stand_motion, track
+    from robot.control import WholeBodyController
+    from robot.reference import stand_motion
+    from robot.tracking import track
     from robot.sim import SimulatedG1
 
     duration_s = 2.0 if repeats < 15 else 5.0

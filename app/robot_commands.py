@@ -74,7 +74,7 @@ def track_command(motion: Path, headless: bool, video: Path | None, push_n: floa
     import numpy as np
 
     from engine import rotations as rot
-    from robot.control import track
+    from robot.tracking import track
     from robot.interactions import contact_interactions
     from robot.retarget import Retargeter, yaw_of
     from robot.robot_csv import RobotMotion

@@ -23,7 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from robot.control import ControllerConfig, WholeBodyController, stand_motion, track, trunk_tilt_deg, walk_motion
+from robot.control import ControllerConfig, WholeBodyController, trunk_tilt_deg
+from robot.reference import stand_motion, walk_motion
+from robot.tracking import track
 from robot.robot_csv import RobotMotion
 from robot.sim import SimulatedG1
 from robot.stepping import SwingPlan, kick_swing_path, run_swing

@@ -28,7 +28,8 @@ def kick_row(seed: int, index: int, free_swings: bool = True) -> dict:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from engine.skeleton import joints_from_pose
     from engine.synth.world import synthesize_clip
-    from robot.control import WholeBodyController, track
+    from robot.control import WholeBodyController
+    from robot.tracking import track
     from robot.interactions import contact_interactions
     from robot.retarget import Retargeter
     from robot.sim import SimulatedG1

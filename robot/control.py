@@ -35,7 +35,7 @@ Safety:
   reference. Every fallback is counted and said (logging and `last_message`);
 - a fall (trunk tilt or pelvis height past `ControllerConfig`'s thresholds, or
   `fall_after_failures_s` of failed solves) is returned as a `FallEvent`; the controller
-  then only damps the joints until `reset` (`track` resets the simulation and goes on);
+  then only damps the joints until `reset` (robot.tracking.track and robot.live reset the simulation and go on);
 - `estop()` holds the pose of that instant (PD + gravity compensation) until `release()`;
 - torques are clipped to the URDF efforts; a non-finite reference raises
   `ControlReferenceError`, naming the field, and the previous reference stays.
@@ -48,7 +48,8 @@ Safety:
         sim.act(ctrl.step(sim.observe()))
         sim.step(ctrl.config.physics_steps_per_tick)
 
-    result = track(sim, motion)                            # a retargeted RobotMotion, feet planted
+Who sets the reference each tick: robot.follower.ReferenceFollower, for `robot track`
+(robot.tracking) and the live app (robot.live) alike.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -65,8 +66,7 @@ import numpy as np
 from engine import rotations as rot
 from engine.errors import EgoPriMoError
 from robot import g1
-from robot.robot_csv import RobotMotion
-from robot.sim import PDGains, RobotState, SimulatedG1
+from robot.sim import PDGains, RobotState
 from robot.retarget import SIDES, convex_hull_ccw, yaw_of
 
 log = logging.getLogger(__name__)
@@ -745,293 +745,3 @@ class WholeBodyController:
     def sole_positions_m(self) -> dict[str, np.ndarray]:
         """World position of each sole centre at the last loaded state."""
         return {side: self.robot.get_T_world_frame(frame)[:3, 3].copy() for side, frame in zip(SIDES, SOLE_FRAMES)}
-
-
-# ----------------------------------------------------------------------------- closed-loop tracking
-
-
-@dataclass(frozen=True)
-class TrackResult:
-    """What `track` measured. Per control tick: joint_error_rad (mean |q - q_ref| over the
-    29 joints), keypoint_error_m (mean distance of KEYPOINT_FRAMES to the reference's,
-    the reference moved onto the robot's start pose), pelvis_height_m. Summary: foot slip
-    (largest horizontal drift of a supporting sole from where it touched down, m), falls,
-    QP failures (first solves), relaxed solves, PD fallbacks, solve time median (ms),
-    real-time factor (simulated s per wall s). When the reference walks: footsteps taken
-    by the plan, path_error_m (largest distance of the robot's pelvis from the reference
-    pelvis's path on the floor; the robot keeps its own pace, so time is not compared) and
-    end_error_m / end_yaw_error_deg (the robot's final pelvis against the reference's)."""
-
-    time_s: np.ndarray  # (N,)
-    joint_error_rad: np.ndarray  # (N,)
-    keypoint_error_m: np.ndarray  # (N,)
-    pelvis_height_m: np.ndarray  # (N,)
-    foot_slip_m: float
-    falls: int
-    fall_events: tuple[FallEvent, ...]
-    qp_failures: int
-    relaxed_solves: int
-    pd_fallbacks: int
-    solve_time_median_ms: float
-    real_time_factor: float
-    footsteps: int = 0
-    swings: int = 0  # free swings (kicks, lifts) done in single support
-    path_error_m: float = float("nan")
-    end_error_m: float = float("nan")
-    end_yaw_error_deg: float = float("nan")
-
-    def row(self) -> dict[str, float | int]:
-        """The summary as a table row."""
-        row = {"joint err (rad)": float(np.mean(self.joint_error_rad)),
-               "keypoint err (cm)": 100 * float(np.mean(self.keypoint_error_m)),
-               "min pelvis z (m)": float(np.min(self.pelvis_height_m)),
-               "foot slip (cm)": 100 * self.foot_slip_m, "falls": self.falls, "QP failures": self.qp_failures,
-               "solve median (ms)": self.solve_time_median_ms, "real-time factor": self.real_time_factor}
-        if self.footsteps or self.swings:
-            row.update({"footsteps": self.footsteps, "swings": self.swings, "path err (cm)": 100 * self.path_error_m,
-                        "end err (cm)": 100 * self.end_error_m, "end yaw err (deg)": self.end_yaw_error_deg})
-        return row
-
-
-class _Reference:
-    """A RobotMotion as per-frame controller references, moved onto the robot's start
-    (yaw and xy of the first pelvis), with the reference CoM and keypoints by FK."""
-
-    def __init__(self, motion: RobotMotion, R_world_pelvis0: np.ndarray, p_world_pelvis0: np.ndarray):
-        robot = load_g1_placo_with_soles()
-        q_idx = np.array([robot.get_joint_offset(n) for n in g1.JOINT_NAMES])
-        quats = np.asarray(motion.root_quat_wxyz, float)
-        R_ref0 = np.asarray(rot.quat_wxyz_to_matrix(quats[0]))
-        R_align = rot.rotation_about_z(yaw_of(R_world_pelvis0) - yaw_of(R_ref0))  # reference world -> sim world
-        root = np.asarray(motion.root_pos, float)
-        n = motion.n_frames
-        self.fps = float(motion.fps)
-        self.joint_pos = np.asarray(motion.joint_pos, float)  # (T, 29)
-        self.joint_vel = np.gradient(self.joint_pos, axis=0) * self.fps if n > 1 else np.zeros_like(self.joint_pos)
-        self.contacts = np.asarray(motion.contacts, bool)  # (T, 2)
-        self.com = np.zeros((n, 3))
-        self.R_world_torso = np.zeros((n, 3, 3))
-        self.keypoints = np.zeros((n, len(KEYPOINT_FRAMES), 3))
-        self.soles = np.zeros((n, 2, 4, 4))  # (left, right) sole-centre poses
-        self.pelvis = np.zeros((n, 3))
-        for k in range(n):
-            q = robot.state.q.copy()
-            q[0:3] = R_align @ (root[k] - root[0]) + np.array([p_world_pelvis0[0], p_world_pelvis0[1], root[0, 2]])
-            w, x, y, z = rot.matrix_to_quat_wxyz(R_align @ np.asarray(rot.quat_wxyz_to_matrix(quats[k])))
-            q[3:7] = (x, y, z, w)
-            self.pelvis[k] = q[0:3]
-            q[q_idx] = self.joint_pos[k]
-            robot.state.q = q
-            robot.update_kinematics()
-            self.com[k] = robot.com_world()
-            self.R_world_torso[k] = robot.get_T_world_frame("torso_link")[:3, :3]
-            self.keypoints[k] = [robot.get_T_world_frame(f)[:3, 3] for f in KEYPOINT_FRAMES]
-            self.soles[k] = [robot.get_T_world_frame(f) for f in SOLE_FRAMES]
-        self.duration_s = (n - 1) / self.fps
-
-    def steps(self, min_move_m: float = 0.05, min_turn_rad: float = math.radians(10.0)) -> bool:
-        """Whether the reference walks: a sole ends up min_move_m away or min_turn_rad turned."""
-        moves = np.linalg.norm(self.soles[-1, :, :2, 3] - self.soles[0, :, :2, 3], axis=-1)
-        turns = [abs(yaw_of(self.soles[-1, i, :3, :3].T @ self.soles[0, i, :3, :3])) for i in range(2)]
-        return bool(moves.max() >= min_move_m or max(turns) >= min_turn_rad)
-
-    def at(self, t_s: float) -> tuple[int, float]:
-        """(frame index, fraction to the next) at time t_s (clamped to the motion)."""
-        u = min(max(t_s * self.fps, 0.0), len(self.joint_pos) - 1.0)
-        k = min(int(u), len(self.joint_pos) - 2) if len(self.joint_pos) > 1 else 0
-        return k, (u - k) if len(self.joint_pos) > 1 else 0.0
-
-    def lerp(self, array: np.ndarray, t_s: float) -> np.ndarray:
-        k, a = self.at(t_s)
-        return array[k] if len(array) == 1 else (1 - a) * array[k] + a * array[k + 1]
-
-
-def blend_rotation(R_a: np.ndarray, R_b: np.ndarray, alpha: float) -> np.ndarray:
-    """R_a turned toward R_b by the fraction alpha of the relative rotation."""
-    if alpha >= 1.0:
-        return R_b
-    axis_angle = np.asarray(rot.matrix_to_axis_angle(R_a.T @ R_b))
-    return R_a @ np.asarray(rot.axis_angle_to_matrix(alpha * axis_angle))
-
-
-def stand_motion(sim: SimulatedG1, duration_s: float, fps: float = 50.0) -> RobotMotion:
-    """The `stand` keyframe held for duration_s, as a RobotMotion (both feet planted)."""
-    n = max(2, int(round(duration_s * fps)) + 1)
-    sim.reset()
-    state = sim.observe()
-    return RobotMotion(fps=fps, root_pos=np.repeat(state.base_pos_m[None], n, 0),
-                       root_quat_wxyz=np.repeat(state.base_quat_wxyz[None], n, 0),
-                       joint_pos=np.repeat(sim.stand_joint_pos_rad[None], n, 0), contacts=np.ones((n, 2), bool))
-
-
-def walk_motion(sim: SimulatedG1, forward_m: float, turn_deg: float, walk_s: float = 8.0, turn_s: float = 4.0,
-                fps: float = 50.0) -> RobotMotion:
-    """The stand pose carried forward_m straight ahead over walk_s, then turned by turn_deg
-    (left positive) over turn_s, as a RobotMotion: a locomotion reference whose feet slide
-    with the pelvis (no footsteps of its own), so stepping walks to where its feet end."""
-    n = int(round((walk_s + turn_s) * fps)) + 1
-    base = stand_motion(sim, walk_s + turn_s, fps)
-    t = np.arange(n) / fps
-    along = forward_m * np.clip(t / walk_s, 0.0, 1.0)
-    yaw = math.radians(turn_deg) * np.clip((t - walk_s) / turn_s, 0.0, 1.0)
-    R0 = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(base.root_quat_wxyz[0], float)))
-    heading = rot.rotation_about_z(yaw_of(R0))[:, 0]
-    root = base.root_pos[:n].copy()
-    root[:, :2] += along[:, None] * heading[None, :2]
-    quats = np.array([rot.matrix_to_quat_wxyz(rot.rotation_about_z(float(a)) @ R0) for a in yaw])
-    return RobotMotion(fps=fps, root_pos=root, root_quat_wxyz=quats, joint_pos=base.joint_pos[:n],
-                       contacts=np.ones((n, 2), bool))
-
-
-def track(sim: SimulatedG1, motion: RobotMotion, controller: WholeBodyController | None = None,
-          ramp_in_s: float = 0.5, follow_contacts: bool = False, com_xy_from_reference: bool = False,
-          on_tick: Callable[[SimulatedG1, float], None] | None = None, progress: bool = False,
-          stepping: bool | None = None, step_config=None, settle_s: float = 1.5,
-          arm_share_while_stepping: float = 0.0, max_falls: int | None = None) -> TrackResult:
-    """Run the closed loop (sim.step(physics_steps_per_tick) per tick, 250 Hz by default)
-    over a retargeted `motion`, from the `stand` keyframe.
-
-    A reference that walks, turns or side-steps (`stepping` None: decided from the
-    reference's soles; True / False to force it) is followed by stepping
-    (robot.stepping): footsteps toward where the reference's feet land, a walk pattern,
-    swing feet and the capture point tracked by the QP; the legs and the waist hold the
-    stand pose (the trunk turns with the walk) and the arms move `arm_share_while_stepping`
-    of the way from the stand pose to the reference's (default 0: the human arm swing,
-    at the human's faster pace, tipped the robot over within 20 s of walking even at 0.3);
-    the run lasts until the walk is done
-    plus `settle_s`. Otherwise the feet stay planted (`follow_contacts` False: both
-    contacts on); the joints follow the reference through the posture task, the torso its
-    orientation, and the reference CoM's height offset from its first frame drives the CoM
-    height (and, with `com_xy_from_reference`, its xy offset too, clamped inside the
-    soles; off by default: the retargeted squat's CoM sits back 6 cm and that tipped the
-    robot over backwards), the CoM xy otherwise stays where it stood. The reference is
-    blended in from the standing pose over `ramp_in_s`. A fall is counted and recovered by
-    resetting the simulation (the reference, and the walk, start again from there); with
-    `max_falls` the run stops at that many falls instead (1: at the first).
-    on_tick(sim, t_s) runs before each tick (pushes, say)."""
-    from robot.stepping import StepConfig, StepSequence
-
-    if max_falls is not None and max_falls < 1:
-        raise ValueError(f"track: max_falls must be at least 1 (or None: reset and go on), got {max_falls}")
-    controller = controller or WholeBodyController()
-    dt = controller.config.control_dt_s
-    sim.reset()
-    state = sim.observe()
-    controller.reset(state)
-    R0 = controller.robot.get_T_world_frame("pelvis")[:3, :3].copy()
-    ref = _Reference(motion, R0, np.asarray(state.base_pos_m, float))
-    stepping = ref.steps() if stepping is None else stepping
-    footwork = StepSequence(ref.soles, ref.contacts, ref.fps, step_config or StepConfig()) if stepping else None
-    if footwork is not None and not footwork.active:
-        footwork = None
-    # while stepping, the feet tasks move the legs and the walk pattern turns the trunk: legs and waist hold the stand pose
-    lower_body = np.array(["hip" in n or "knee" in n or "ankle" in n or "waist" in n for n in g1.JOINT_NAMES])
-    stats0 = (controller.stats.qp_failures, controller.stats.relaxed_solves, controller.stats.pd_fallbacks,
-              len(controller.stats.solve_times_s))
-    q_stand = np.asarray(state.joint_pos_rad, float)
-    R_torso_start = controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
-    times, joint_err, key_err, pelvis_z, pelvis_xy, events = [], [], [], [], [], []
-    slip = 0.0
-    max_s = math.inf if footwork is None else 10 * ref.duration_s + 60.0  # a walk at the robot's pace
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(desc="track", unit="tick")
-    wall0 = time.perf_counter()
-    t_start_s = 0.0  # reference time of the last (re)start
-    done_at_s = None  # when the footwork finished
-    k = -1
-    while True:
-        k += 1
-        t_s = k * dt
-        if t_s > max_s + 1e-9 or (footwork is None and k >= int(round(ref.duration_s / dt)) + 1):
-            break
-        if done_at_s is not None and t_s >= max(done_at_s + settle_s, t_start_s + ref.duration_s):
-            break
-        if bar is not None:
-            bar.update()
-        if on_tick is not None:
-            on_tick(sim, t_s)
-        state = sim.observe()
-        alpha = min(1.0, (t_s - t_start_s) / ramp_in_s) if ramp_in_s > 0 else 1.0
-        alpha = alpha * alpha * (3 - 2 * alpha)
-        t_ref = t_s - t_start_s
-        q_ref = ref.lerp(ref.joint_pos, t_ref)
-        k_ref, _ = ref.at(t_ref)
-        steps = footwork.targets(t_ref, controller) if footwork is not None else None
-        if footwork is not None and done_at_s is None and footwork.done:
-            done_at_s = t_s
-        contacts = tuple(ref.contacts[k_ref]) if follow_contacts else (True, True)
-        if not any(contacts):
-            contacts = (True, True)
-        com_offset = ref.lerp(ref.com, t_ref) - ref.com[0]
-        if not com_xy_from_reference or steps is not None:
-            com_offset[:2] = 0.0
-        q_target = (1 - alpha) * q_stand + alpha * q_ref
-        qd_target = alpha * ref.lerp(ref.joint_vel, t_ref)
-        if steps is not None:
-            share = np.where(lower_body, 0.0, arm_share_while_stepping)
-            q_target = controller.stand_joint_pos_rad + share * (q_target - controller.stand_joint_pos_rad)
-            qd_target = share * qd_target
-            com_offset[2] = 0.0
-        controller.set_reference(
-            q_target, qd_target,
-            com_offset_m=alpha * com_offset,
-            R_world_torso=blend_rotation(R_torso_start, ref.R_world_torso[k_ref], alpha),
-            contacts=contacts, steps=steps)
-        tau = controller.step(state)
-        # measurements of the state the controller just loaded
-        times.append(t_s)
-        joint_err.append(float(np.mean(np.abs(np.asarray(state.joint_pos_rad) - q_ref))))
-        robot_kp = np.array([controller.robot.get_T_world_frame(f)[:3, 3] for f in KEYPOINT_FRAMES])
-        key_err.append(float(np.mean(np.linalg.norm(robot_kp - ref.lerp(ref.keypoints, t_ref), axis=-1))))
-        pelvis_z.append(float(state.base_pos_m[2]))
-        pelvis_xy.append(np.asarray(state.base_pos_m[:2], float).copy())
-        if controller.fall is None:
-            soles = controller.sole_positions_m()
-            for side in SIDES:
-                if controller.tasks.contacts[side].active and bool(state.foot_contact[SIDES.index(side)]):
-                    slip = max(slip, float(np.linalg.norm((soles[side] - controller._planted[side][:3, 3])[:2])))
-        if controller.fall is not None:
-            events.append(controller.fall)
-            if max_falls is not None and len(events) >= max_falls:
-                log.warning("track: %s; stopping (%d falls)", controller.last_message, len(events))
-                break
-            log.warning("track: %s; resetting the simulation", controller.last_message)
-            sim.reset()
-            state = sim.observe()
-            controller.reset(state)
-            t_start_s = t_s
-            done_at_s = None
-            R_torso_start = controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
-            if footwork is not None:
-                footwork.restart()
-            continue
-        sim.act(tau)
-        sim.step(controller.config.physics_steps_per_tick)
-    if bar is not None:
-        bar.close()
-    n_ticks = len(times)
-    wall = time.perf_counter() - wall0
-    solve_times = controller.stats.solve_times_s[stats0[3]:]
-    walk = {}
-    if footwork is not None:
-        path = ref.pelvis[:, :2]
-        xy = np.array(pelvis_xy)
-        gaps = np.linalg.norm(xy[:, None] - path[None], axis=-1).min(axis=1)  # (N,) nearest point of the path
-        state = sim.observe()
-        R_end = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(state.base_quat_wxyz, float)))
-        R_ref_end = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(motion.root_quat_wxyz[-1], float)))
-        yaw_ref_end = yaw_of(R_ref_end) + (yaw_of(R0) - yaw_of(np.asarray(rot.quat_wxyz_to_matrix(
-            np.asarray(motion.root_quat_wxyz[0], float)))))
-        yaw_err = (yaw_of(R_end) - yaw_ref_end + math.pi) % (2 * math.pi) - math.pi
-        walk = dict(footsteps=footwork.footsteps, swings=footwork.swings_done, path_error_m=float(gaps.max()),
-                    end_error_m=float(np.linalg.norm(xy[-1] - path[-1])), end_yaw_error_deg=math.degrees(abs(yaw_err)))
-    return TrackResult(
-        time_s=np.array(times), joint_error_rad=np.array(joint_err), keypoint_error_m=np.array(key_err),
-        pelvis_height_m=np.array(pelvis_z), foot_slip_m=slip, falls=len(events), fall_events=tuple(events),
-        qp_failures=controller.stats.qp_failures - stats0[0], relaxed_solves=controller.stats.relaxed_solves - stats0[1],
-        pd_fallbacks=controller.stats.pd_fallbacks - stats0[2],
-        solve_time_median_ms=1e3 * float(np.median(solve_times)) if solve_times else float("nan"),
-        real_time_factor=(n_ticks * dt) / wall if wall > 0 else float("nan"), **walk)

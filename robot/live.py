@@ -1,21 +1,24 @@
 """Following a streamed SMPL reference on the simulated G1, one control tick at a time.
 
-`robot.control.track` runs a whole clip known in advance; the live app has no clip, only
-a reference that the streaming engine keeps changing. `LiveTracker.tick(joints_at)` asks
-for the reference's SMPL joints one 30 fps frame ahead of the clock, retargets that frame
-online (the warm-started placo kinematics QP of robot.retarget, ~1 ms), and drives the
-whole-body QP controller (robot.control) toward the retargeted pose at the control rate,
-interpolating between retargeted frames.
+`robot track` (robot.tracking) runs a whole motion known in advance; the live app has no
+motion, only a reference that the streaming engine keeps changing. `OnlineReference` is
+that reference as robot.follower sees one (a ReferenceSource): it asks for the SMPL
+joints one 30 fps frame ahead of the clock, retargets each frame online (the
+warm-started placo kinematics QP of robot.retarget, ~1 ms) and interpolates between
+retargeted frames. `LiveTracker.tick(joints_at)` hands it to the one reference follower
+(robot.follower.ReferenceFollower, as `robot track` does), which drives the whole-body
+QP controller (robot.control) at the control rate.
 
 Stand-in, labelled: the live loop keeps both feet planted. The joints, the torso and the
 CoM height follow the reference (waves, reaches, squats, bows), but a reference that walks
-or turns is not stepped yet (robot.stepping plans walks of known clips; planning one takes
-0.2-3 s, so the live loop must plan off the control thread first): the reference is moved
-and turned so that its feet stay, and point, where they were, and the robot follows its
-posture in place. `walking_reference` turns True once the reference's feet have moved
-`walk_warning_m` or turned `turn_warning_deg`, so the app can say so. The reference the motors see is also held to what the controller can
-follow in place (LiveConfig): no joint faster than 4 rad/s, the CoM at most 0.2 m below
-standing (the legs bend only that deep), the torso leaned at most 40 degrees; `speed_limited_ticks` counts the slowed ticks.
+or turns is not stepped yet (robot.stepping plans walks of known motions; planning one takes
+0.2-3 s and holds the interpreter lock, so the live loop must plan in another process first):
+the reference is moved and turned so that its feet stay, and point, where they were, and the
+robot follows its posture in place. `walking_reference` turns True once the reference's feet
+have moved `walk_warning_m` or turned `turn_warning_deg`, so the app can say so. The follower
+also holds the reference to what the controller can follow in place (LiveConfig): no joint
+faster than 4 rad/s, the CoM at most 0.2 m below standing (the legs bend only that deep), the
+torso leaned at most 40 degrees; `speed_limited_ticks` counts the slowed ticks.
 
 The clock (`clock_s`) runs on across falls: a fall resets the simulation (whose own time
 restarts at 0), the controller and the retargeter, and `falls` counts it.
@@ -39,7 +42,9 @@ import numpy as np
 
 from engine import rotations as rot
 from engine.errors import EgoPriMoError
-from robot.control import FallEvent, WholeBodyController, blend_rotation
+from robot.control import FallEvent, WholeBodyController
+from robot.follower import FollowConfig, FollowTarget, ReferenceFollower
+from robot.reference import ReferenceFrame
 from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, check_joints, yaw_of
 from robot.sim import SimulatedG1
 
@@ -50,7 +55,6 @@ REFERENCE_FAILURES = (EgoPriMoError, ValueError, FloatingPointError)
 log = logging.getLogger(__name__)
 
 REFERENCE_FPS = 30.0
-LEGS = slice(0, 12)  # hips, knees, ankles of both legs in JOINT_NAMES order
 SOLVE_TIMES_KEPT = 2500  # the controller's QP solve times kept (10 s at 250 Hz)
 SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
 SMPL_LEFT_FOOT, SMPL_RIGHT_FOOT = 10, 11  # the balls of the feet: ankle -> foot is where a foot points
@@ -78,8 +82,99 @@ class TickReport:
     held: bool = False  # the robot held its pose on this tick (see LiveTracker.held_reason)
 
 
+class OnlineReference:
+    """Streamed SMPL joints as a ReferenceSource (robot.reference): joints_at(t_s) -> (24, 3)
+    on the session clock, retargeted one 30 fps frame at a time, planted (moved and turned
+    so the feet stay, and point, where they were at the start), in the simulator's heading.
+    Times given to `frame` count from `clock0_s`. A frame the retargeter refuses is replaced
+    by the last good one (the motors never see it) and its error is kept for `pop_errors`.
+    Constructing it retargets the frame at clock0_s: a refused one raises."""
+
+    soles = None  # no footwork yet: the live feet stay planted
+    contacts = None
+    fps = REFERENCE_FPS
+
+    def __init__(self, retargeter: Retargeter, joints_at: Callable[[float], np.ndarray], clock0_s: float,
+                 yaw_sim0_rad: float, config: LiveConfig):
+        self.retargeter = retargeter
+        self.joints_at = joints_at  # the tracker renews it each tick
+        self.clock0_s = float(clock0_s)
+        self.config = config
+        self.walking = False  # the feet have moved walk_warning_m or turned turn_warning_deg
+        self._errors: list[str] = []
+        self._feet0: tuple[np.ndarray, float] | None = None  # the reference's feet at the start: midpoint xy, heading
+        k = _frame_at(self.clock0_s)
+        joints0 = self._planted(check_joints(joints_at(k / REFERENCE_FPS)[None])[0])
+        retargeter.reset(joints0)
+        robot = retargeter.robot
+        self._R_align = rot.rotation_about_z(yaw_sim0_rad - yaw_of(robot.get_T_world_frame("pelvis")[:3, :3]))
+        self._com0_z = float(robot.com_world()[2])
+        self._frames = {k: self._read_retargeter()}  # frame -> (q (29,), CoM z m, R_world_torso)
+
+    def steps(self) -> bool:
+        return False
+
+    def frame(self, t_s: float) -> ReferenceFrame:
+        clock = self.clock0_s + t_s
+        k = _frame_at(clock)
+        for kk in (k, k + 1):
+            if kk not in self._frames:
+                try:
+                    self._retarget(kk)
+                except (RetargetInputError, RetargetSolveError) as error:
+                    self._errors.append(str(error))  # keep the last good frame
+                    self._frames[kk] = self._frames[max(self._frames)]
+        for old in [f for f in self._frames if f < k - 1]:
+            del self._frames[old]
+        q0, com0_z, R0 = self._frames[k]
+        q1, com1_z, _ = self._frames[k + 1]
+        a = float(np.clip(clock * REFERENCE_FPS - k, 0.0, 1.0))
+        return ReferenceFrame(q_rad=(1 - a) * q0 + a * q1, qd_rad_s=(q1 - q0) * REFERENCE_FPS,
+                              com_offset_m=np.array([0.0, 0.0, (1 - a) * com0_z + a * com1_z - self._com0_z]),
+                              R_world_torso=R0, contacts=(True, True))
+
+    def pop_errors(self) -> list[str]:
+        """The retargeting errors since the last call (each replaced by the last good frame)."""
+        errors, self._errors = self._errors, []
+        return errors
+
+    def _retarget(self, k: int) -> None:
+        joints = self._planted(check_joints(self.joints_at(k / REFERENCE_FPS)[None], k)[0])
+        self.retargeter.step(joints, (True, True))
+        self._frames[k] = self._read_retargeter()
+
+    def _planted(self, joints: np.ndarray) -> np.ndarray:
+        """(24, 3) the reference moved and turned about z so that its feet stay where, and
+        point where, they were at the start: the feet are planted, so the body's posture
+        over its feet is what the robot can follow. A shuffle of the feet, kept, would lean
+        the robot over its planted soles; a turn of the whole body, kept, would twist the
+        torso target against the planted feet until the soles spin on the floor (a "stand
+        still" reference drifts ~35 deg in 90 s, and that felled an idle robot)."""
+        feet_xy = 0.5 * (joints[SMPL_LEFT_ANKLE, :2] + joints[SMPL_RIGHT_ANKLE, :2])
+        heading = feet_heading_rad(joints)
+        if self._feet0 is None:
+            self._feet0 = (feet_xy, heading)
+        feet0_xy, heading0 = self._feet0
+        turn = (heading - heading0 + math.pi) % (2 * math.pi) - math.pi
+        if (np.linalg.norm(feet_xy - feet0_xy) >= self.config.walk_warning_m
+                or abs(turn) >= math.radians(self.config.turn_warning_deg)):
+            self.walking = True
+        R_back = rot.rotation_about_z(-turn)[:2, :2]
+        out = joints.copy()
+        out[:, :2] = (joints[:, :2] - feet_xy) @ R_back.T + feet0_xy
+        return out
+
+    def _read_retargeter(self) -> tuple[np.ndarray, float, np.ndarray]:
+        """(q (29,), CoM height m, torso orientation in the sim's heading): once per 30 fps
+        frame, not per control tick."""
+        frame = self.retargeter.current_frame()
+        robot = self.retargeter.robot
+        R_torso = self._R_align @ robot.get_T_world_frame("torso_link")[:3, :3]
+        return np.asarray(frame.joint_pos, float).copy(), float(robot.com_world()[2]), R_torso
+
+
 class LiveTracker:
-    """sim + controller + online retargeter for a reference given as joints_at(t_s) -> (24, 3)."""
+    """sim + controller + the reference follower, for a reference given as joints_at(t_s) -> (24, 3)."""
 
     def __init__(self, sim: SimulatedG1, controller: WholeBodyController | None = None,
                  retarget_config: RetargetConfig = RetargetConfig(), config: LiveConfig = LiveConfig()):
@@ -87,17 +182,18 @@ class LiveTracker:
         self.controller = controller or WholeBodyController()
         self.retargeter = Retargeter(retarget_config, fps=REFERENCE_FPS)
         self.config = config
+        self.follower = ReferenceFollower(self.controller, FollowConfig(
+            ramp_in_s=config.ramp_in_s, stepping=False, max_joint_speed_rad_s=config.max_joint_speed_rad_s,
+            max_squat_m=config.max_squat_m, max_torso_tilt_deg=config.max_torso_tilt_deg))
         self.clock_offset_s = 0.0
         self.falls = 0
-        self.speed_limited_ticks = 0  # ticks whose reference was slowed to max_joint_speed_rad_s
         self.fall_events: list[FallEvent] = []
         self.reference_errors = 0
         self.walking_reference = False
         self.held_reason = ""  # why the robot holds its pose instead of following ("" while it follows)
         self.holds = 0
-        self._frames: dict[int, tuple[np.ndarray, float, np.ndarray]] = {}  # frame -> (q, CoM z, R_torso)
-        self._started_s = 0.0
-        self._feet0: tuple[np.ndarray, float] | None = None  # the reference's feet at the (re)start: midpoint xy, heading
+        self._source: OnlineReference | None = None
+        self._last_target: FollowTarget | None = None  # what a hold keeps
 
     @property
     def clock_s(self) -> float:
@@ -107,29 +203,32 @@ class LiveTracker:
     def dt_s(self) -> float:
         return self.controller.config.control_dt_s
 
+    @property
+    def speed_limited_ticks(self) -> int:
+        """Ticks whose reference was slowed to max_joint_speed_rad_s."""
+        return self.follower.speed_limited_ticks
+
     def reset(self, joints_at: Callable[[float], np.ndarray]) -> None:
         """(Re)start from the stand pose with the reference's current frame (keeps the clock)."""
         self.clock_offset_s = self.clock_s
         self.sim.reset()
         state = self.sim.observe()
         self.controller.reset(state)
-        self._q_stand = np.asarray(state.joint_pos_rad, float).copy()
-        self._R_torso_start = self.controller.robot.get_T_world_frame("torso_link")[:3, :3].copy()
+        q_stand = np.asarray(state.joint_pos_rad, float).copy()
         self._yaw_sim0 = yaw_of(self.controller.robot.get_T_world_frame("pelvis")[:3, :3])
+        self._last_target = FollowTarget(q_stand, np.zeros_like(q_stand), np.zeros(3),
+                                         self.controller.robot.get_T_world_frame("torso_link")[:3, :3].copy())
         self.held_reason = ""
-        self._q_ramp_from = self._q_stand
-        self._q_last = self._q_stand.copy()
-        self._qd_last = np.zeros_like(self._q_last)
-        self._com_offset_last, self._R_torso_last = np.zeros(3), self._R_torso_start.copy()
         try:
-            self._take_up_reference(joints_at)
+            self._take_up_reference(joints_at, q_stand)
         except REFERENCE_FAILURES as error:
             self.hold(f"the reference at the restart was refused: {error}")
 
     def hold(self, reason: str) -> None:
         """Hold the last target given (its CoM and torso too, at rest) until release()."""
-        self.controller.set_reference(self._q_last, np.zeros_like(self._q_last), com_offset_m=self._com_offset_last,
-                                      R_world_torso=self._R_torso_last)
+        target = self._last_target
+        self.controller.set_reference(target.q_rad, np.zeros_like(target.q_rad), com_offset_m=target.com_offset_m,
+                                      R_world_torso=target.R_world_torso)
         self.held_reason = str(reason)
         self.holds += 1
         log.warning("live: %s; holding the pose", reason)
@@ -141,31 +240,23 @@ class LiveTracker:
             return True
         q_now = np.asarray(self.sim.observe().joint_pos_rad, float).copy()
         try:
-            self._take_up_reference(joints_at)
+            self._take_up_reference(joints_at, q_now)
         except REFERENCE_FAILURES as error:
             self.held_reason = f"the reference is still refused: {error}"
             return False
-        self._q_ramp_from, self._q_last = q_now, q_now.copy()
-        self._qd_last = np.zeros_like(q_now)
         self.held_reason = ""
         return True
 
-    def _take_up_reference(self, joints_at: Callable[[float], np.ndarray]) -> None:
-        """The retargeter restarted at the reference's current frame, and the ramp-in from now."""
-        k = self._frame_at(self.clock_s)
-        self._feet0 = None
-        joints0 = self._planted(check_joints(joints_at(k / REFERENCE_FPS)[None])[0])
-        self.retargeter.reset(joints0)
-        robot = self.retargeter.robot
-        self._yaw_ref0 = yaw_of(robot.get_T_world_frame("pelvis")[:3, :3])
-        self._com_ref0 = np.asarray(robot.com_world(), float).copy()
-        self._frames = {k: self._read_retargeter()}
-        self._started_s = self.clock_s
+    def _take_up_reference(self, joints_at: Callable[[float], np.ndarray], q_from: np.ndarray) -> None:
+        """The retargeter restarted at the reference's current frame, and the ramp-in from q_from."""
+        self._source = OnlineReference(self.retargeter, joints_at, self.clock_s, self._yaw_sim0, self.config)
+        self.follower.start(self._source, self.clock_s, q_from)
 
     def tick(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
-        """One control tick: retarget what is due, set the controller's reference, step the
-        QP, act and advance the physics by one control period. While held (hold()), or when
-        this tick's reference or torques are refused, the robot holds its pose instead."""
+        """One control tick: the follower retargets what is due, sets the controller's
+        reference and steps the QP; act and advance the physics by one control period.
+        While held (hold()), or when this tick's reference or torques are refused, the
+        robot holds its pose instead."""
         if not self.held_reason:
             try:
                 return self._follow(joints_at)
@@ -198,101 +289,25 @@ class LiveTracker:
 
     def _follow(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
         t = self.clock_s
-        error = ""
-        k = self._frame_at(t)
-        for kk in (k, k + 1):
-            if kk not in self._frames:
-                try:
-                    self._retarget(kk, joints_at)
-                except (RetargetInputError, RetargetSolveError) as err:
-                    # keep the last good frame: the motors never see a bad reference
-                    error = str(err)
-                    self.reference_errors += 1
-                    self._frames[kk] = self._frames[max(self._frames)]
-        for old in [f for f in self._frames if f < k - 1]:
-            del self._frames[old]
-        q0, com0_z, R0 = self._frames[k]
-        q1, com1_z, _ = self._frames[k + 1]
-        a = float(np.clip(t * REFERENCE_FPS - k, 0.0, 1.0))
-        q_ref = (1 - a) * q0 + a * q1
-        alpha = min(1.0, (t - self._started_s) / self.config.ramp_in_s) if self.config.ramp_in_s > 0 else 1.0
-        alpha = alpha * alpha * (3 - 2 * alpha)
-        q_target = (1 - alpha) * self._q_ramp_from + alpha * q_ref
-        drop_m = alpha * ((1 - a) * com0_z + a * com1_z - self._com_ref0[2])
-        if drop_m < -self.config.max_squat_m:  # too deep: the legs bend only as far as the limit's depth
-            keep = self.config.max_squat_m / -drop_m
-            q_target[LEGS] = self._q_stand[LEGS] + keep * (q_target[LEGS] - self._q_stand[LEGS])
-            drop_m = -self.config.max_squat_m
-        q_target = self._speed_limited(q_target)
-        com_offset = np.array([0.0, 0.0, drop_m])
-        R_torso = blend_rotation(self._R_torso_start, R0, alpha)
-        state = self.sim.observe()
-        self.controller.set_reference(q_target, self._qd_last, com_offset_m=com_offset, R_world_torso=R_torso)
-        self._com_offset_last, self._R_torso_last = com_offset, R_torso
-        tau = self.controller.step(state)
+        self._source.joints_at = joints_at
+        tau = self.follower.tick(self.sim.observe(), t)
+        errors = self._source.pop_errors()
+        self.reference_errors += len(errors)
+        self.walking_reference |= self._source.walking
+        self._last_target = self.follower.last_target
         solve_times = self.controller.stats.solve_times_s
         if len(solve_times) > 2 * SOLVE_TIMES_KEPT:  # a live session runs for hours: keep the recent ones
             del solve_times[:-SOLVE_TIMES_KEPT]
-        report = TickReport(t, tau, q_target, reference_error=error)
+        report = TickReport(t, tau, self._last_target.q_rad, reference_error=errors[-1] if errors else "")
         if self.controller.fall is not None:
             return self._fallen(report)
         self.sim.act(tau)
         self.sim.step(self.controller.config.physics_steps_per_tick)
         return report
 
-    # -- pieces
-    def _speed_limited(self, q_target: np.ndarray) -> np.ndarray:
-        """q_target moved toward from the last tick's target by at most max_joint_speed_rad_s:
-        a model's few-step samples can swing a hand at 5 m/s, faster than the robot can
-        follow without tipping over its planted feet; it follows late instead."""
-        max_step = self.config.max_joint_speed_rad_s * self.dt_s
-        step = q_target - self._q_last
-        if np.abs(step).max() > max_step:
-            self.speed_limited_ticks += 1
-            step = np.clip(step, -max_step, max_step)
-        self._qd_last = step / self.dt_s
-        self._q_last = self._q_last + step
-        return self._q_last
 
-    @staticmethod
-    def _frame_at(t_s: float) -> int:
-        return int(math.floor(t_s * REFERENCE_FPS + 1e-6))
-
-    def _retarget(self, k: int, joints_at: Callable[[float], np.ndarray]) -> None:
-        joints = self._planted(check_joints(joints_at(k / REFERENCE_FPS)[None], k)[0])
-        self.retargeter.step(joints, (True, True))
-        self._frames[k] = self._read_retargeter()
-
-    def _planted(self, joints: np.ndarray) -> np.ndarray:
-        """(24, 3) the reference moved and turned about z so that its feet stay where, and
-        point where, they were at the (re)start: the feet are planted, so the body's posture
-        over its feet is what the robot can follow. A shuffle of the feet, kept, would lean
-        the robot over its planted soles; a turn of the whole body, kept, would twist the
-        torso target against the planted feet until the soles spin on the floor (a "stand
-        still" reference drifts ~35 deg in 90 s, and that felled an idle robot)."""
-        feet_xy = 0.5 * (joints[SMPL_LEFT_ANKLE, :2] + joints[SMPL_RIGHT_ANKLE, :2])
-        heading = feet_heading_rad(joints)
-        if self._feet0 is None:
-            self._feet0 = (feet_xy, heading)
-        feet0_xy, heading0 = self._feet0
-        turn = (heading - heading0 + math.pi) % (2 * math.pi) - math.pi
-        if (np.linalg.norm(feet_xy - feet0_xy) >= self.config.walk_warning_m
-                or abs(turn) >= math.radians(self.config.turn_warning_deg)):
-            self.walking_reference = True
-        R_back = rot.rotation_about_z(-turn)[:2, :2]
-        out = joints.copy()
-        out[:, :2] = (joints[:, :2] - feet_xy) @ R_back.T + feet0_xy
-        return out
-
-    def _read_retargeter(self) -> tuple[np.ndarray, float, np.ndarray]:
-        """(q (29,), CoM height m, torso orientation in the sim's heading, leaned at most
-        max_torso_tilt_deg): once per 30 fps frame, not per control tick."""
-        frame = self.retargeter.current_frame()
-        robot = self.retargeter.robot
-        R_align = rot.rotation_about_z(self._yaw_sim0 - self._yaw_ref0)
-        R_torso = _tilt_limited(R_align @ robot.get_T_world_frame("torso_link")[:3, :3],
-                                self.config.max_torso_tilt_deg)
-        return np.asarray(frame.joint_pos, float).copy(), float(robot.com_world()[2]), R_torso
+def _frame_at(t_s: float) -> int:
+    return int(math.floor(t_s * REFERENCE_FPS + 1e-6))
 
 
 def feet_heading_rad(joints: np.ndarray) -> float:
@@ -303,17 +318,3 @@ def feet_heading_rad(joints: np.ndarray) -> float:
     directions /= np.maximum(np.linalg.norm(directions, axis=-1, keepdims=True), 1e-9)
     mean = directions.sum(axis=0)
     return float(math.atan2(mean[1], mean[0]))
-
-
-def _tilt_limited(R_world: np.ndarray, max_tilt_deg: float) -> np.ndarray:
-    """R_world with its z axis leaned at most max_tilt_deg from the world's z (heading kept)."""
-    z = R_world[:, 2]
-    tilt = math.acos(float(np.clip(z[2], -1.0, 1.0)))
-    limit = math.radians(max_tilt_deg)
-    if tilt <= limit:
-        return R_world
-    axis = np.cross(z, [0.0, 0.0, 1.0])
-    norm = float(np.linalg.norm(axis))
-    axis = axis / norm if norm > 1e-9 else np.array([1.0, 0.0, 0.0])  # upside down: any level axis
-    back = rot.axis_angle_to_matrix(axis * (tilt - limit))  # turns z back toward upright
-    return np.asarray(back) @ R_world

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from robot import g1
-from robot.control import (ControllerConfig, ControlReferenceError, FallDetector, WholeBodyController,
-                           stand_motion, track, trunk_tilt_deg)
+from robot.control import ControllerConfig, ControlReferenceError, FallDetector, WholeBodyController, trunk_tilt_deg
+from robot.reference import stand_motion
+from robot.tracking import track
 from robot.sim import SimulatedG1
 
 DT_S = ControllerConfig().control_dt_s

@@ -96,7 +96,7 @@ def test_a_reference_refused_at_the_restart_holds_the_pose_until_a_good_one(sim)
 
 def test_tilt_limit_leans_back_to_the_limit_and_keeps_the_heading():
     from engine import rotations as rot
-    from robot.live import _tilt_limited
+    from robot.follower import tilt_limited as _tilt_limited
 
     upright_turned = np.asarray(rot.axis_angle_to_matrix(np.array([0, 0, 0.7])))
     assert np.allclose(_tilt_limited(upright_turned, 40.0), upright_turned)

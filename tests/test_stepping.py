@@ -6,7 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from robot.control import ControllerConfig, ControlReferenceError, StepTargets, WholeBodyController, track, walk_motion
+from robot.control import ControllerConfig, ControlReferenceError, StepTargets, WholeBodyController
+from robot.reference import walk_motion
+from robot.tracking import track
 from robot.retarget import yaw_of
 from robot.sim import SimulatedG1
 from robot.stepping import (StepConfig, StepSequence, Swing, SwingPlan, WalkPlanError, fit_swing_to_envelope,

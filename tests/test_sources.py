@@ -74,7 +74,9 @@ def test_a_clip_replays_on_the_clock_with_its_head_poses_and_loops(tmp_path, mod
     stream = open_source(parse_source(f"replay:{path}"))
     assert stream.has_head_pose and stream.duration_s == pytest.approx(8.0, abs=0.05)
     model.encode_image(np.zeros((128, 128, 3), np.uint8))  # the encoder loaded before the clock runs
-    buffer = EgoBuffer(20.0, model.encode_image)
+    # room for every frame: on a busy machine the encoder falls behind twice real time, and what this test
+    # checks is the replay's clock, not the buffer's drop policy (test_streaming checks that)
+    buffer = EgoBuffer(20.0, model.encode_image, max_pending=256)
     clock = ManualClock()
     seen = []
     feeder = SourceFeeder(stream, buffer, clock, on_frame=lambda t, image, pose: seen.append((t, pose)))

@@ -60,6 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
                                                    ".../ego/pose in; .../motion, .../robot/state, .../status, "
                                                    ".../error out; .../info to query (default g1)")
     run.add_argument("--steps", type=int, help="sampler steps per re-plan (default 5, the interactive sampler)")
+    run.add_argument("--scene", default="default", metavar="SPEC",
+                     help="the world the robot stands in: default (a furnished room: a table, a chair, a box and a "
+                          "football 1.4 m ahead, in the head camera's view) | empty (a bare room) | seed:N (a random "
+                          "room of the synthetic world, with a ball ahead) | F.json (a scene file; `egoprimo scene "
+                          "dump default --out F.json` writes one to start from). Balls and boxes are simulated free "
+                          "bodies; /reset puts them back")
 
     gen = _add(sub, "generate", help="generate, reconstruct or forecast one motion")
     gen.add_argument("--prompt", required=True, help="what the person does, e.g. 'wave with the right hand'")
@@ -272,6 +278,19 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-free-swings", dest="free_swings", action="store_false",
                     help="walk a kick's approach and landing, leave its swing out (default: swing it on one foot)")
 
+    scene = _add(sub, "scene", help="the worlds `egoprimo run --scene` takes: write one as a scene file, check one")
+    scene_sub = scene.add_subparsers(dest="scene_command", metavar="SCENE_COMMAND", required=True)
+    sd = _add(scene_sub, "dump", help="write a scene as a scene file (JSON) to edit and pass to run --scene",
+              description=(
+                  "Write the scene of a --scene SPEC (default | empty | seed:N | F.json) as a scene file\n"
+                  "(egoprimo-scene-v1, engine/scene_file.py): the room's surfaces and light, and each object's\n"
+                  "kind, pos, quat_wxyz, size, rgba and free. Edit it, then `egoprimo run --scene F.json`."),
+              formatter_class=argparse.RawDescriptionHelpFormatter)
+    sd.add_argument("spec", nargs="?", default="default", help="the scene to write (default: default)")
+    sd.add_argument("--out", type=Path, required=True, help="scene file to write (.json)")
+    sc = _add(scene_sub, "check", help="read a --scene SPEC as run would and list its objects (exit 1 if refused)")
+    sc.add_argument("spec", help="default | empty | seed:N | F.json")
+
     rp = _add(sub, "replay", help="replay a recorded session: a timeline in the browser view, or re-simulated "
                                   "with --headless")
     rp.add_argument("mcap", type=Path, help="recorded session (.mcap)")
@@ -301,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _command_name(args: argparse.Namespace) -> str:
-    for attr in ("data_command", "robot_command"):
+    for attr in ("data_command", "robot_command", "scene_command"):
         if getattr(args, attr, None):
             return f"{args.command} {getattr(args, attr)}"
     return args.command or "run"
@@ -327,7 +346,13 @@ def main(argv: list[str] | None = None) -> int:
                                getattr(args, "duration", None), getattr(args, "record", None),
                                getattr(args, "checkpoint", None), getattr(args, "steps", None),
                                getattr(args, "robot", "g1"), getattr(args, "zenoh_config", None),
-                               getattr(args, "port", 8080))
+                               getattr(args, "port", 8080), getattr(args, "scene", "default"))
+        if name in ("scene dump", "scene check"):
+            from app.scene_commands import scene_check_command, scene_dump_command
+
+            if name == "scene dump":
+                return scene_dump_command(args.spec, args.out)
+            return scene_check_command(args.spec)
         if name == "replay":
             from app.session_commands import replay_command
 

@@ -36,9 +36,11 @@ import numpy as np
 from app.sources import SourceFeeder, open_source, parse_source
 from engine.errors import EgoPriMoError
 from engine.model_process import PlanningModel
+from engine.scene import Scene
 from engine.streaming import MODES, StreamConfig, StreamError, StreamingEngine
 from robot.live import LiveTracker
 from robot.sim import SimulatedG1
+from robot.world import default_scene
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +50,7 @@ HELP = {
     "/source": "where the egocentric input comes from (set with `egoprimo run --source ...`)",
     "/record start [F.mcap]|stop": "record the session to MCAP (default: recordings/egoprimo-DATE-TIME.mcap)",
     "/stop": "hold the pose now (until the next prompt)",
-    "/reset": "reset the simulation and the engine (back to the idle prompt)",
+    "/reset": "reset the simulation (the robot standing, the scene's objects where they started) and the engine",
     "/status": "mode, prompt, real-time factor, re-plan latency, falls",
     "/steps N": "sampler steps per re-plan (1-100, 1-16 over the network; default 5)",
     "/quit": "end the session",
@@ -110,6 +112,9 @@ class SessionConfig:
     # session then moves exactly the same way whatever the timing of its threads (tests, benches)
     lockstep: bool = False
     recordings_dir: Path = Path("recordings")  # `/record start [NAME]` without a path writes here
+    # the world the robot stands in (robot.world: `egoprimo run --scene`); its objects are simulated,
+    # rendered by the head camera, drawn in the view, recorded on /scene and put back by /reset
+    scene: Scene = field(default_factory=default_scene)
 
 
 @dataclass(frozen=True)
@@ -168,7 +173,7 @@ class LiveSession:
         # the model's; one render thread keeps it on the control loop's core (an explicit setting wins)
         os.environ.setdefault("LP_NUM_THREADS", "1")
         limit_malloc_arenas()
-        self.sim = SimulatedG1(realtime=config.realtime and not config.lockstep)
+        self.sim = SimulatedG1(config.scene, realtime=config.realtime and not config.lockstep)
         self.tracker = LiveTracker(self.sim)
         self.engine = StreamingEngine(model, config.stream, mode=mode)  # owns the model from here
         self.engine.error_listeners.append(lambda message: self.say(f"engine: {message}"))
@@ -356,7 +361,7 @@ class LiveSession:
     def start_recording(self, path: Path) -> None:
         from app.recording import SessionRecorder
 
-        recorder = SessionRecorder(path, mode=self.engine.mode, source=self.source)
+        recorder = SessionRecorder(path, mode=self.engine.mode, source=self.source, scene=self.sim.scene)
         recorder.plan(self.engine.plan)
         self.engine.plan_listeners.append(recorder.plan)
         self.recorder = recorder
@@ -513,4 +518,6 @@ class LiveSession:
         if recorder is not None and t >= self._next_record_s - 1e-9:
             recorder.motion(t, *self.engine.pose_at(t), self.engine.joints_at(t))
             recorder.robot_state(t, self.sim.observe())
+            if self.sim.object_names:
+                recorder.scene_poses(t, self.sim.object_poses())
             self._next_record_s = max(self._next_record_s + 1.0 / 30.0, t - 0.1)

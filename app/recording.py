@@ -1,14 +1,20 @@
 """Session recordings: MCAP files with a JSON schema per channel (they open in Foxglove).
 
-| topic           | schema                      | rate     | content                                            |
-|-----------------|-----------------------------|----------|----------------------------------------------------|
-| /session        | egoprimo.Session            | once     | format, mode, source, start wall time              |
-| /command        | egoprimo.Command            | as typed | the line, the answer, whether it was accepted      |
-| /plan           | egoprimo.Plan               | per plan | index, task, prompt, start (clock s), latency      |
-| /motion/smpl    | egoprimo.SmplFrame          | 30 Hz    | the SMPL pose the robot follows (axis-angle, m)    |
-| /robot/state    | egoprimo.RobotState         | 30 Hz    | base pose, 29 joint angles (rad), foot contacts    |
-| /ego/image      | foxglove.CompressedImage    | 10 Hz    | the head camera, JPEG                              |
-| /ego/pose       | foxglove.PoseInFrame        | 10 Hz    | the head camera pose (world, OpenCV axes)          |
+| topic              | schema                    | rate     | content                                              |
+|--------------------|---------------------------|----------|------------------------------------------------------|
+| /session           | egoprimo.Session          | once     | format, mode, source, start wall time                |
+| /command           | egoprimo.Command          | as typed | the line, the answer, whether it was accepted        |
+| /plan              | egoprimo.Plan             | per plan | index, task, prompt, start (clock s), latency        |
+| /motion/smpl       | egoprimo.SmplFrame        | 30 Hz    | the SMPL pose the robot follows (axis-angle, m)      |
+| /robot/state       | egoprimo.RobotState       | 30 Hz    | base pose, 29 joint angles (rad), foot contacts      |
+| /ego/image         | foxglove.CompressedImage  | 10 Hz    | the head camera, JPEG                                |
+| /ego/pose          | foxglove.PoseInFrame      | 10 Hz    | the head camera pose (world, OpenCV axes)            |
+| /scene/description | egoprimo.SceneDescription | once     | the world: engine.scene_file's JSON (room, objects)  |
+| /scene             | egoprimo.ScenePoses       | 30 Hz    | every scene object's pose: name -> xyz m + quat wxyz |
+
+A recording made before the two /scene channels existed has neither and replays in the
+empty room it was made in; an empty room's recording has a description and no /scene
+messages.
 
 On disk: magic, Header, the Schemas and Channels, then the Messages unchunked, in write
 order. The recorder holds new records in memory and every `flush_every_s` (0.5 s of wall
@@ -61,6 +67,13 @@ SCHEMAS = {
         "time_s": {"type": "number"}, "base_pos_m": _NUMBERS, "base_quat_wxyz": _NUMBERS,
         "joint_pos_rad": {**_NUMBERS, "description": "robot.g1.JOINT_NAMES order"},
         "foot_contact": {"type": "array", "items": {"type": "boolean"}}}},
+    "egoprimo.SceneDescription": {"type": "object", "description": "engine.scene_file's egoprimo-scene-v1",
+                                  "properties": {"format": {"type": "string"}, "room": {"type": "object"},
+                                                 "objects": {"type": "array", "items": {"type": "object"}}}},
+    "egoprimo.ScenePoses": {"type": "object", "properties": {
+        "time_s": {"type": "number"},
+        "objects": {"type": "object", "description": "object name (obj{i}_{kind}) -> [x, y, z] m + [w, x, y, z]",
+                    "additionalProperties": _NUMBERS}}},
     # Foxglove's well-known schemas (JSON encoding: bytes as base64)
     "foxglove.CompressedImage": {"type": "object", "properties": {
         "timestamp": _TIME, "frame_id": {"type": "string"},
@@ -75,6 +88,7 @@ TOPICS = {
     "/session": "egoprimo.Session", "/command": "egoprimo.Command", "/plan": "egoprimo.Plan",
     "/motion/smpl": "egoprimo.SmplFrame", "/robot/state": "egoprimo.RobotState",
     "/ego/image": "foxglove.CompressedImage", "/ego/pose": "foxglove.PoseInFrame",
+    "/scene/description": "egoprimo.SceneDescription", "/scene": "egoprimo.ScenePoses",
 }
 
 
@@ -152,10 +166,11 @@ class _TailedFile:
 
 class SessionRecorder:
     """Writes a session to `path` (see the module doc). Thread-safe enough for one writer
-    thread per channel group: every write takes the recorder's lock."""
+    thread per channel group: every write takes the recorder's lock. scene: the world
+    (engine.scene.Scene), described once at the start; None: none is described."""
 
     def __init__(self, path: str | Path, mode: str = "generate", source: str = "sim", flush_every_s: float = 0.5,
-                 jpeg_quality: int = 85):
+                 jpeg_quality: int = 85, scene=None):
         import threading
 
         from mcap.writer import Writer
@@ -181,6 +196,10 @@ class SessionRecorder:
         self.messages = 0
         self._write("/session", 0.0, {"format": RECORDING_FORMAT, "mode": mode, "source": source,
                                       "started_unix_s": time.time()})
+        if scene is not None:
+            from engine.scene_file import scene_to_dict
+
+            self._write("/scene/description", 0.0, scene_to_dict(scene))
         self.flush()  # a valid MCAP file from the start
 
     # -- channels
@@ -205,6 +224,11 @@ class SessionRecorder:
             "base_quat_wxyz": np.round(state.base_quat_wxyz, 6).tolist(),
             "joint_pos_rad": np.round(state.joint_pos_rad, 6).tolist(),
             "foot_contact": [bool(c) for c in state.foot_contact]})
+
+    def scene_poses(self, t_s: float, poses: dict[str, np.ndarray]) -> None:
+        """The scene objects' poses: name -> (7,) position m + quat wxyz (SimulatedG1.object_poses)."""
+        self._write("/scene", t_s, {"time_s": t_s, "objects": {name: np.round(pose, 6).tolist()
+                                                               for name, pose in poses.items()}})
 
     def ego_frame(self, t_s: float, image_rgb: np.ndarray, pose7: np.ndarray | None) -> None:
         """One egocentric frame (JPEG) and, where the source has it, the camera's pose."""
@@ -296,6 +320,27 @@ class Recording:
             raise RecordingError(f"{self.path} holds no /robot/state messages")
         return (np.array([p["time_s"] for _, p in states]), np.array([p["base_pos_m"] for _, p in states]),
                 np.array([p["base_quat_wxyz"] for _, p in states]), np.array([p["joint_pos_rad"] for _, p in states]))
+
+
+    def scene(self):
+        """The recorded world (engine.scene.Scene), or None for a recording without a
+        /scene/description (made before there was one)."""
+        from engine.scene_file import scene_from_dict
+
+        described = self.topic("/scene/description")
+        return scene_from_dict(described[0][1], f"{self.path} /scene/description") if described else None
+
+    def object_poses(self) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
+        """(times (T,), names, poses (T, n, 7) position m + quat wxyz) of /scene; T = 0 without it."""
+        frames = self.topic("/scene")
+        names = tuple(frames[0][1]["objects"]) if frames else ()
+        try:
+            poses = np.array([[p["objects"][n] for n in names] for _, p in frames], np.float64).reshape(
+                len(frames), len(names), 7)
+        except (KeyError, ValueError) as error:
+            raise RecordingError(f"{self.path}: a /scene message does not hold the objects of the first one "
+                                 f"({', '.join(names)}): {error}") from None
+        return np.array([p["time_s"] for _, p in frames], np.float64), names, poses
 
 
 def read_recording(path: str | Path) -> Recording:

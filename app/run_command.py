@@ -66,7 +66,7 @@ def parse_script(path: Path) -> list[ScriptLine]:
 
 def run_command(headless: bool, source: str, mode: str, script: Path | None, duration: float | None,
                 record: Path | None, checkpoint: Path | None, steps: int | None = None, robot: str = "g1",
-                zenoh_config: Path | None = None, port: int = 8080) -> int:
+                zenoh_config: Path | None = None, port: int = 8080, scene: str = "default") -> int:
     from app.live_session import LiveSession, SessionConfig, limit_malloc_arenas
     from engine.checkpoint import shipped_checkpoint_dir
     from engine.model_process import ModelProcess
@@ -84,13 +84,18 @@ def run_command(headless: bool, source: str, mode: str, script: Path | None, dur
 
     # a missing or malformed --zenoh-config fails before the model loads (ZenohBridgeError names the file)
     zenoh_settings = default_config() if zenoh_config is None else load_config(zenoh_config)
+    from robot.world import describe_scene, resolve_scene
+
+    # so does a bad --scene (SceneFileError names the file and the field, SceneSpecError the spec)
+    world = resolve_scene(scene)
+    print(f"scene: {scene}, {describe_scene(world)}", flush=True)
     ckpt_dir = checkpoint or shipped_checkpoint_dir()
     print(f"loading {ckpt_dir} in the model's process ...", flush=True)
     limit_malloc_arenas()  # before the model's process starts: it inherits the setting
     model = ModelProcess(ckpt_dir)
     if model.precision_choice is not None:
         print(f"the model runs {model.precision_choice.describe()}", flush=True)
-    session = LiveSession(model, SessionConfig(), mode=mode, source=source,
+    session = LiveSession(model, SessionConfig(scene=world), mode=mode, source=source,
                           say=lambda text: print(f"[{session.clock_s:6.2f} s] {text}", flush=True))
     if steps is not None:
         session.engine.set_steps(steps)

@@ -1,12 +1,14 @@
 """`egoprimo replay` and `egoprimo export`: what a recorded session holds, played back or converted.
 
-replay shows the recording in the browser view (app.view.ReplayView): the recorded robot
-and SMPL body on a timeline to scrub and play, with the head camera's frames and the
-commands of the time, until Ctrl-C. `replay --headless` re-simulates the recorded SMPL
-motion on a fresh simulated G1 instead (the same online retargeting and whole-body QP as
-the live run, not the model), printing the recorded commands at their times and, at the
-end, how well the robot followed and whether it fell. A recording cut short (a killed
-run) plays up to its last complete message.
+replay shows the recording in the browser view (app.view.ReplayView): the recorded robot,
+scene objects (/scene) and SMPL body on a timeline to scrub and play, with the head
+camera's frames and the commands of the time, until Ctrl-C. `replay --headless`
+re-simulates the recorded SMPL motion instead, on a fresh simulated G1 in the recorded
+world (its objects where they started; the empty room for a recording without a scene),
+with the same online retargeting and whole-body QP as the live run, not the model,
+printing the recorded commands at their times and, at the end, how well the robot followed
+and whether it fell. A recording cut short (a killed run) plays up to its last complete
+message.
 """
 
 from __future__ import annotations
@@ -37,8 +39,10 @@ def replay_command(path: Path, headless: bool = True, realtime: bool = True, por
     recording = read_recording(path)
     times, joints = recording.followed_joints()
     info = recording.topic("/session")[0][1]
+    world = recording.scene()
+    scene = "no scene (an empty room)" if world is None else f"{len(world.objects)} scene objects"
     print(f"{path}: {recording.duration_s:.2f} s recorded, mode {info.get('mode')}, source {info.get('source')}, "
-          f"{len(times)} motion frames, {len(recording.topic('/ego/image'))} ego frames"
+          f"{len(times)} motion frames, {len(recording.topic('/ego/image'))} ego frames, {scene}"
           + ("" if recording.complete else f"; {recording.problem}"))
     if not headless:
         return _replay_in_browser(recording, port, duration_s)
@@ -67,7 +71,7 @@ def _resimulate(recording, times: np.ndarray, joints: np.ndarray, realtime: bool
 
     commands = list(recording.topic("/command"))
     reference = _recorded_reference(times, joints)
-    sim = SimulatedG1(realtime=realtime)
+    sim = SimulatedG1(recording.scene(), realtime=realtime)  # an old recording (no scene): the empty room
     try:
         tracker = LiveTracker(sim)
         tracker.clock_offset_s = float(times[0])

@@ -44,6 +44,10 @@ DEFAULT_PORT = 8080
 GHOST_OFFSET_M = np.array([0.0, 1.0, 0.0])  # the SMPL ghost stands 1 m to the robot's left (world +y)
 ROBOT_COLOR = (185, 190, 200)
 GHOST_COLOR = (80, 170, 255)
+# behind the robot's right shoulder, looking past it at what stands ahead of it (the default scene's
+# ball, box and table) with the ghost at its left
+INITIAL_CAMERA_POSITION_M = (-2.2, -2.0, 2.1)
+INITIAL_CAMERA_LOOK_AT_M = (1.0, 0.3, 0.5)
 PLOT_WINDOW_S = 60.0  # the plots show the last minute
 STATUS_EVERY_S = 0.5
 _VISUAL_GROUP = 1  # the G1's visual meshes (robot.g1); group 3 holds its collision capsules
@@ -66,6 +70,7 @@ class BodyMesh:
     quat_wxyz: np.ndarray  # (4,)
     color: tuple[int, int, int]
     robot: bool  # one of the G1's meshes (else a scene object)
+    moves: bool  # its body can move (the G1's, a free object's): drawn every update, not once
 
 
 def body_meshes(model) -> list[BodyMesh]:
@@ -100,8 +105,9 @@ def body_meshes(model) -> list[BodyMesh]:
             color, robot = tuple(int(255 * c) for c in rgba[:3]), False
         else:
             continue
+        moves = bool(model.body_jntnum[model.body_rootid[body]] > 0)
         meshes.append(BodyMesh(body, name, vertices, faces, model.geom_pos[g].copy(), model.geom_quat[g].copy(),
-                               color, robot))
+                               color, robot, moves))
     return meshes
 
 
@@ -111,29 +117,71 @@ def skeleton_segments(joints_m: np.ndarray) -> np.ndarray:
     return np.stack([joints_m[[PARENTS[j] for j in children]], joints_m[children]], axis=1)
 
 
-class SessionScene:
-    """The 3D part of the page: MuJoCo's bodies with their meshes, the SMPL ghost, the floor."""
+def _rgb255(rgb) -> tuple[int, int, int]:
+    return tuple(int(round(255 * float(c))) for c in rgb[:3])
 
-    def __init__(self, server, model):
-        scene = server.scene
-        scene.set_up_direction("+z")
-        scene.add_grid("/floor", width=8.0, height=8.0, cell_size=0.5, plane="xy")
+
+def wall_quads(room) -> list[tuple[str, np.ndarray, tuple[int, int, int]]]:
+    """The room's walls as (name, (4, 3) corners m, colour): counter-clockwise seen from
+    inside the room, so a front-faced mesh is seen from inside only (MuJoCo's planes)."""
+    from engine.scene import WALL_NAMES
+
+    (cx, cy), (hx, hy), h = room.center_xy, np.asarray(room.size_m) / 2, room.wall_height_m
+    quads = []
+    for name, surface, (start, end) in zip(WALL_NAMES, room.walls, (  # floor corners, left to right seen from inside
+            ((cx + hx, cy + hy), (cx + hx, cy - hy)), ((cx - hx, cy - hy), (cx - hx, cy + hy)),
+            ((cx - hx, cy + hy), (cx + hx, cy + hy)), ((cx + hx, cy - hy), (cx - hx, cy - hy)))):
+        corners = np.array([[*start, 0.0], [*end, 0.0], [*end, h], [*start, h]], np.float32)
+        quads.append((name, corners, _rgb255(surface.rgb1)))
+    return quads
+
+
+class SessionScene:
+    """The 3D part of the page: the room, MuJoCo's bodies with their meshes, the SMPL ghost.
+
+    model: the MuJoCo model (robot.g1, built from `scene`); scene: its engine.scene.Scene
+    (None: the empty room)."""
+
+    def __init__(self, server, model, scene=None):
+        import mujoco
+
+        from engine.scene import Scene
+
+        room = (scene or Scene()).room
+        page = server.scene
+        page.set_up_direction("+z")
+        page.add_grid("/floor", width=room.size_m[0], height=room.size_m[1], cell_size=0.5, plane="xy",
+                      position=(*room.center_xy, 0.0), plane_color=_rgb255(room.floor.rgb1), plane_opacity=1.0,
+                      cell_color=_rgb255(room.floor.rgb2), section_color=_rgb255(np.asarray(room.floor.rgb2) * 0.8))
+        for name, corners, color in wall_quads(room):
+            page.add_mesh_simple(f"/room/{name}", corners, np.array([[0, 1, 2], [0, 2, 3]], np.uint32), color=color,
+                                 side="front", flat_shading=True)
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)  # where the static bodies stand
         self.bodies: dict[int, object] = {}  # MuJoCo body id -> its frame in the page
+        self.meshes: dict[str, object] = {}  # MuJoCo geom name (e.g. obj0_table_top) -> its mesh in the page
         self.robot_bodies: set[int] = set()
+        self.moving_bodies: list[int] = []  # redrawn by `draw`: the robot's and the free objects'
         for mesh in body_meshes(model):
             if mesh.body not in self.bodies:
-                self.bodies[mesh.body] = scene.add_frame(f"/bodies/b{mesh.body}", show_axes=False)
+                self.bodies[mesh.body] = page.add_frame(f"/bodies/b{mesh.body}", show_axes=False,
+                                                        position=data.xpos[mesh.body], wxyz=data.xquat[mesh.body])
+                if mesh.moves:
+                    self.moving_bodies.append(mesh.body)
             if mesh.robot:
                 self.robot_bodies.add(mesh.body)
-            scene.add_mesh_simple(f"/bodies/b{mesh.body}/{mesh.name}", mesh.vertices, mesh.faces, color=mesh.color,
-                                  position=mesh.position_m, wxyz=mesh.quat_wxyz)
-        self.ghost = scene.add_line_segments("/ghost", np.zeros((23, 2, 3), np.float32), GHOST_COLOR, thickness=0.03)
-        server.initial_camera.position = (3.2, -2.4, 1.8)
-        server.initial_camera.look_at = (0.0, 0.5, 0.8)
+            self.meshes[mesh.name] = page.add_mesh_simple(
+                f"/bodies/b{mesh.body}/{mesh.name}", mesh.vertices, mesh.faces, color=mesh.color,
+                position=mesh.position_m, wxyz=mesh.quat_wxyz, flat_shading=not mesh.robot)
+        self.ghost = page.add_line_segments("/ghost", np.zeros((23, 2, 3), np.float32), GHOST_COLOR, thickness=0.03)
+        server.initial_camera.position = INITIAL_CAMERA_POSITION_M
+        server.initial_camera.look_at = INITIAL_CAMERA_LOOK_AT_M
 
     def draw(self, body_pos_m: np.ndarray, body_quat_wxyz: np.ndarray, reference_joints_m: np.ndarray | None) -> None:
-        """(nbody, 3), (nbody, 4) MuJoCo body poses; (24, 3) SMPL joints (None: no ghost)."""
-        for body, handle in self.bodies.items():
+        """(nbody, 3), (nbody, 4) MuJoCo body poses; (24, 3) SMPL joints (None: no ghost).
+        Only the bodies that can move are sent."""
+        for body in self.moving_bodies:
+            handle = self.bodies[body]
             handle.position = body_pos_m[body]
             handle.wxyz = body_quat_wxyz[body]
         if reference_joints_m is not None:
@@ -176,11 +224,11 @@ class _ServedPage:
         """Requests refused because their Host or Origin is not this view's (another site's page)."""
         return self.guard.refused
 
-    def _serve(self, model) -> None:
+    def _serve(self, model, scene=None) -> None:
         self.server = _serve(self.host, self.port, self.guard)
         self.port = self.server.get_port()  # viser moves on to the next free port: say where it is
         self.guard.port = self.port  # and the page's Host / Origin name that port
-        self.scene = SessionScene(self.server, model)
+        self.scene = SessionScene(self.server, model, scene)
 
     def _run(self, name: str, target) -> None:
         self._thread = threading.Thread(target=target, name=name, daemon=True)
@@ -211,7 +259,7 @@ class BrowserView(_ServedPage):
 
     # -- life cycle
     def start(self) -> None:
-        self._serve(self.session.sim.model)
+        self._serve(self.session.sim.model, self.session.sim.scene)
         self._build_panel()
         self._run("view", self._loop)
 
@@ -307,8 +355,10 @@ class BrowserView(_ServedPage):
 
 
 class ReplayView(_ServedPage):
-    """A recorded session (app.recording) in the browser: the recorded robot state and SMPL
-    motion on a timeline to scrub and play, with the ego frames and the commands of the time."""
+    """A recorded session (app.recording) in the browser: the recorded robot state, scene
+    objects and SMPL motion on a timeline to scrub and play, with the ego frames and the
+    commands of the time. A recording without a scene (made before there was one) shows the
+    empty room it was made in."""
 
     def __init__(self, recording, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, update_hz: float = 30.0):
         import mujoco
@@ -317,8 +367,17 @@ class ReplayView(_ServedPage):
 
         super().__init__(host, port, update_hz)
         self.recording = recording
-        self.model = g1.build_g1_model()
+        self.world = recording.scene()  # engine.scene.Scene, or None
+        self.model = g1.build_g1_model(self.world)
         self.data = mujoco.MjData(self.model)
+        self.object_times, names, self.object_poses = recording.object_poses()  # (T,), (T, n, 7)
+        # (index in the recorded poses, qpos address) of each free object: put where /scene has it
+        if self.world is not None and len(self.object_times):
+            known, _, qpos = g1.scene_object_indices(self.model, self.world)
+            adr = dict(zip(known, qpos))
+            self._object_qpos = [(k, int(adr.get(name, -1))) for k, name in enumerate(names) if adr.get(name, -1) >= 0]
+        else:
+            self._object_qpos = []
         self._qpos_idx = g1.joint_qpos_indices(self.model)
         base = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, g1.BASE_JOINT)
         self._base_qpos = int(self.model.jnt_qposadr[base])
@@ -334,7 +393,7 @@ class ReplayView(_ServedPage):
 
 
     def start(self) -> None:
-        self._serve(self.model)
+        self._serve(self.model, self.world)
         gui = self.server.gui
         with gui.add_folder("Replay"):
             self.slider = gui.add_slider("Time (s)", min=round(self.start_s, 2), max=round(self.end_s, 2), step=0.05,
@@ -366,13 +425,18 @@ class ReplayView(_ServedPage):
         self._draw()
 
     def body_poses(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """MuJoCo's (nbody, 3) positions and (nbody, 4) quaternions of the recorded robot at t_s."""
+        """MuJoCo's (nbody, 3) positions and (nbody, 4) quaternions of the recorded robot and
+        scene objects at t_s."""
         import mujoco
 
         k = int(np.clip(np.searchsorted(self.state_times, t_s, side="right") - 1, 0, len(self.state_times) - 1))
         self.data.qpos[self._base_qpos:self._base_qpos + 3] = self.base_pos[k]
         self.data.qpos[self._base_qpos + 3:self._base_qpos + 7] = self.base_quat[k]
         self.data.qpos[self._qpos_idx] = self.joint_pos[k]
+        if self._object_qpos:
+            m = int(np.clip(np.searchsorted(self.object_times, t_s, side="right") - 1, 0, len(self.object_times) - 1))
+            for index, adr in self._object_qpos:
+                self.data.qpos[adr:adr + 7] = self.object_poses[m, index]
         mujoco.mj_kinematics(self.model, self.data)
         return self.data.xpos.copy(), self.data.xquat.copy()
 

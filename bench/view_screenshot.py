@@ -1,7 +1,9 @@
-"""The browser view's picture in the README: a live session, a prompt typed in the page,
-a headless Chromium's screenshot a few seconds later.
+"""The browser view's picture in the README: a live session in the default furnished room
+(robot.world: the table, the chair, the box and the ball ahead of the robot), a prompt typed
+in the page, a headless Chromium's screenshot a few seconds later.
 
-    python bench/view_screenshot.py [--prompt "raise both hands"] [--out docs/images/browser_view.png]
+    python bench/view_screenshot.py [--prompt "raise both hands"] [--scene default]
+                                    [--out docs/images/browser_view.png]
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--prompt", default="raise both hands")
     parser.add_argument("--after", type=float, default=2.5, help="seconds of session clock after the prompt")
+    parser.add_argument("--scene", default="default", help="the world, as `egoprimo run --scene` takes it")
     parser.add_argument("--out", type=Path, default=Path("docs/images/browser_view.png"))
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -24,8 +27,10 @@ def main() -> int:
     from app.view import BrowserView
     from engine.checkpoint import shipped_checkpoint_dir
     from engine.model_process import ModelProcess
+    from robot.world import resolve_scene
 
-    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(), say=print)
+    scene = resolve_scene(args.scene)  # a bad --scene fails before the model loads
+    session = LiveSession(ModelProcess(shipped_checkpoint_dir()), SessionConfig(scene=scene), say=print)
     session.start()
     view = BrowserView(session, port=8095)
     view.start()

@@ -192,7 +192,8 @@ class _Reader:
             if abs(norm - 1.0) > 1e-2:
                 self.fail(f"{where}.quat_wxyz", f"expected a unit quaternion (w, x, y, z), got {_shown(item['quat_wxyz'])} "
                                                 f"(norm {norm:.3g})")
-            quat = tuple(q / norm for q in quat)
+            if abs(norm - 1.0) > 1e-12:
+                quat = tuple(q / norm for q in quat)
         rgba = self.colour(item["rgba"], 4, f"{where}.rgba") if "rgba" in item else SceneObject(kind, pos).rgba
         free = kind in FREE_KINDS_ALLOWED
         if "free" in item:

@@ -8,6 +8,9 @@ QP) and whole-body QP control (placo dynamics).
 - `robot.sim`: the `Robot` interface (observe / act / reset) and `SimulatedG1`, its
   MuJoCo implementation (real-time pacing, head-camera rendering, PD helper with
   Unitree's gains).
+- `robot.world`: the world the live robot stands in (`egoprimo run --scene`: the furnished
+  default, the empty room, a random synthetic-world room, a scene file) and its start
+  footprint, which no object may stand on.
 
 - `robot.retarget`: SMPL joints -> G1 with placo's kinematics QP (named tasks whose
   weights sit in `RetargetConfig`; stance feet pinned on the floor; CoM over the

@@ -180,3 +180,36 @@ def test_data_synth_then_check_and_show(tmp_path, capsys):
     video = tmp_path / "clip.mp4"
     assert main(["data", "show", str(out / "clip_000000.npz"), "--out", str(video)]) == 0
     assert cv2.VideoCapture(str(video)).get(cv2.CAP_PROP_FRAME_COUNT) == 240
+
+
+def test_scene_dump_writes_a_file_run_takes_and_check_lists_it(tmp_path, capsys):
+    out = tmp_path / "room.json"
+    assert main(["scene", "dump", "--out", str(out)]) == 0
+    assert f"wrote {out}: --scene default, a room of 8.0 x 8.0 m: table at" in capsys.readouterr().out
+    assert main(["scene", "check", str(out)]) == 0
+    listed = capsys.readouterr().out
+    assert "4 objects, none on the robot's start footprint" in listed and "obj3_ball    free" in listed
+    assert main(["scene", "dump", "seed:2", "--out", str(tmp_path / "x.txt")]) == 1
+    assert "a scene file ends in .json" in capsys.readouterr().err
+
+
+def test_run_refuses_a_bad_scene_before_loading_the_model(tmp_path, capsys):
+    import json
+
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "egoprimo-scene-v1", "objects": [
+        {"kind": "table", "pos": [2, 0, 0.375], "size": [0.8, 1.2, 0.75]},
+        {"kind": "box", "pos": [0.1, 0, 0.2], "size": [0.4, 0.4, 0.4]},
+        {"kind": "ball", "pos": [1.4, 0, 0.11], "size": [1, -2]}]}))
+    assert main(["run", "--headless", "--scene", str(bad), "--duration", "1"]) == 1
+    captured = capsys.readouterr()
+    assert f"egoprimo run: {bad}: field 'objects[2].size': expected 3 positive numbers, got [1, -2]" in captured.err
+    assert "loading" not in captured.out  # refused before the model's process starts
+    data = json.loads(bad.read_text())
+    data["objects"][2]["size"] = [0.22, 0.22, 0.22]
+    bad.write_text(json.dumps(data))
+    assert main(["run", "--headless", "--scene", str(bad), "--duration", "1"]) == 1
+    assert "field 'objects[1]': the box obj1_box at (0.1, 0) overlaps the robot's start footprint" in \
+        capsys.readouterr().err
+    assert main(["run", "--headless", "--scene", "seed:-1", "--duration", "1"]) == 1
+    assert "seed:N takes N >= 0" in capsys.readouterr().err

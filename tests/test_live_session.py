@@ -163,6 +163,57 @@ def test_recorder_round_trip_and_a_truncated_file(tmp_path):
         SessionRecorder(tmp_path / "x.txt")
 
 
+def test_a_session_records_its_scene_and_reset_puts_the_objects_back(tmp_path):
+    import json
+
+    import mujoco
+
+    from engine.checkpoint import load_checkpoint
+    from engine.model_process import InProcessModel
+    from robot.world import default_scene
+
+    path = tmp_path / "scene.mcap"
+    printed = []
+    session = LiveSession(InProcessModel(load_checkpoint(shipped_checkpoint_dir())), SessionConfig(lockstep=True),
+                          say=printed.append)
+    try:
+        assert session.sim.scene == default_scene()  # the furnished room unless told otherwise
+        session.start(threaded=False)
+        session.start_recording(path)
+        sim = session.sim
+        joint = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, "obj3_ball_free")
+        start = sim.object_poses()["obj3_ball"].copy()
+        sim.data.qvel[sim.model.jnt_dofadr[joint]] = 1.5  # kicked ahead
+        session.step_until(1.0)
+        rolled = sim.object_poses()["obj3_ball"]
+        assert rolled[0] > start[0] + 0.5
+        assert session.handle("/reset").ok
+        session.step_until(1.1)
+        back = sim.object_poses()["obj3_ball"]
+        np.testing.assert_allclose(back[:2], start[:2], atol=1e-3)  # where it started (settled on the floor)
+        assert "reset: standing, idle prompt" in printed
+        session.stop_recording()
+    finally:
+        session.close()
+    with open(path, "rb") as f:  # the standard reader: the description once, the poses at 30 Hz
+        messages = [(c.topic, m.log_time / 1e9, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages()
+                    if c.topic.startswith("/scene")]
+    described = [payload for topic, _, payload in messages if topic == "/scene/description"]
+    poses = [(t, payload) for topic, t, payload in messages if topic == "/scene"]
+    assert len(described) == 1 and [o["kind"] for o in described[0]["objects"]] == ["table", "chair", "box", "ball"]
+    assert 30 <= len(poses) <= 36 and set(poses[0][1]["objects"]) == {"obj0_table", "obj1_chair", "obj2_box",
+                                                                      "obj3_ball"}
+    assert np.diff([t for t, _ in poses]).max() < 0.04
+    ball_x = np.array([p["objects"]["obj3_ball"][0] for _, p in poses])
+    assert ball_x[0] == pytest.approx(start[0], abs=0.01) and ball_x.max() > start[0] + 0.5
+    assert ball_x[-1] == pytest.approx(start[0], abs=0.01)  # after /reset
+    recording = read_recording(path)
+    world = recording.scene()  # what replay rebuilds the room from
+    assert world.objects == default_scene().objects and world.free == (False, False, True, True)
+    times, names, array = recording.object_poses()
+    assert array.shape == (len(poses), 4, 7) and names[3] == "obj3_ball"
+
+
 _KILLED_WRITER = """
 import os, signal, sys, time
 import numpy as np

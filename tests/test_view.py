@@ -1,6 +1,6 @@
 """The browser view: a real viser server on loopback, a real headless Chromium (Debian's
 `chromium`; `.ci/run` installs it and sets EGOPRIMO_REQUIRE_BROWSER=1, so CI cannot skip
-these), the real live session behind it."""
+these), the real live session behind it, in the default furnished room (robot.world)."""
 
 import os
 import time
@@ -31,6 +31,117 @@ def test_body_meshes_are_the_robots_visual_meshes_and_no_walls():
     assert sum(len(m.vertices) for m in meshes) > 100_000
 
 
+def _push_ball(sim, velocity_m_s) -> str:
+    """Set the default scene's ball rolling; its name."""
+    import mujoco
+
+    joint = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, "obj3_ball_free")
+    sim.data.qvel[sim.model.jnt_dofadr[joint]:sim.model.jnt_dofadr[joint] + 3] = velocity_m_s
+    return "obj3_ball"
+
+
+def test_the_page_draws_the_room_and_its_objects_and_moves_the_free_ones():
+    import mujoco
+
+    from app.view import _ServedPage
+    from engine.scene import object_body_name, object_parts
+    from robot.sim import SimulatedG1
+    from robot.world import default_scene
+
+    with SimulatedG1(default_scene(), realtime=False) as sim:
+        page = _ServedPage("127.0.0.1", _free_port(), update_hz=30.0)
+        page._serve(sim.model, sim.scene)
+        try:
+            scene = page.scene
+            for i, obj in enumerate(sim.scene.objects):  # every part of every object, in its colour and size
+                body = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, object_body_name(i, obj))
+                np.testing.assert_allclose(scene.bodies[body].position, obj.pos, atol=1e-6)
+                for part in object_parts(obj):
+                    mesh = scene.meshes[f"{object_body_name(i, obj)}_{part.name}"]
+                    colour = [255 * min(1.0, c * part.shade) for c in obj.rgba[:3]]
+                    np.testing.assert_allclose(mesh.color, colour, atol=1.0)
+                    extent = np.ptp(mesh.vertices, axis=0) / 2
+                    np.testing.assert_allclose(extent, part.half * 3 if part.type == "sphere" else part.half, rtol=0.02)
+                    np.testing.assert_allclose(mesh.position, part.pos, atol=1e-6)
+            moving = {mujoco.mj_id2name(sim.model, mujoco.mjtObj.mjOBJ_BODY, b) for b in scene.moving_bodies}
+            assert {"obj2_box", "obj3_ball", "pelvis"} <= moving and not moving & {"obj0_table", "obj1_chair"}
+            assert sim.scene.room.walls[0].rgb1 != sim.scene.room.walls[1].rgb1  # the blue-grey wall ahead
+            ball = _push_ball(sim, (2.0, 0.0, 0.0))
+            sim.step(250)
+            scene.draw(sim.data.xpos, sim.data.xquat, None)
+            ball_body = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, ball)
+            np.testing.assert_allclose(scene.bodies[ball_body].position, sim.object_poses()[ball][:3], atol=0.01)
+            assert scene.bodies[ball_body].position[0] > 1.9  # rolled on from 1.4 m
+        finally:
+            page.close()
+
+
+def _recording(path, scene, seconds=1.0, push=None):
+    """A recording as a session writes one (robot state, motion, scene poses at 30 Hz) of a
+    simulated G1 standing in `scene` under its PD gains, the ball pushed at the start."""
+    from app.recording import SessionRecorder
+    from robot.sim import SimulatedG1
+
+    recorder = SessionRecorder(path, scene=scene)
+    with SimulatedG1(scene, realtime=False) as sim:
+        if push is not None:
+            _push_ball(sim, push)
+        while sim.time_s < seconds:
+            t = sim.time_s
+            recorder.motion(t, np.zeros((24, 3)), np.zeros(3), np.zeros((24, 3)))
+            recorder.robot_state(t, sim.observe())
+            if sim.object_names:
+                recorder.scene_poses(t, sim.object_poses())
+            for _ in range(17):
+                sim.act(sim.pd_torques(sim.stand_joint_pos_rad))
+                sim.step()
+    recorder.close()
+    return path
+
+
+def test_a_replay_puts_the_objects_where_the_recording_has_them(tmp_path):
+    import mujoco
+
+    from app.recording import read_recording
+    from app.view import ReplayView
+    from robot.world import default_scene
+
+    recording = read_recording(_recording(tmp_path / "s.mcap", default_scene(), push=(1.5, 0.5, 0.0)))
+    view = ReplayView(recording, port=_free_port())
+    assert view.world.objects == default_scene().objects and view.world.free == (False, False, True, True)
+    times, names, poses = recording.object_poses()
+    ball = names.index("obj3_ball")
+    body = mujoco.mj_name2id(view.model, mujoco.mjtObj.mjOBJ_BODY, "obj3_ball")
+    for t in (0.0, 0.5, 0.9):
+        k = int(np.searchsorted(times, t, side="right") - 1)
+        position, quat = view.body_poses(t)
+        np.testing.assert_allclose(position[body], poses[k, ball, :3], atol=1e-6)
+        np.testing.assert_allclose(quat[body], poses[k, ball, 3:], atol=1e-5)
+    assert view.body_poses(0.9)[0][body][0] > view.body_poses(0.0)[0][body][0] + 0.5  # it rolled
+    view.start()  # the page is served with the recorded room
+    try:
+        assert "obj0_table_top" in view.scene.meshes and body in view.scene.moving_bodies
+    finally:
+        view.close()
+
+
+def test_a_recording_made_before_scenes_replays_in_the_empty_room(tmp_path):
+    from app.recording import SessionRecorder, read_recording
+    from app.view import ReplayView
+    from engine.scene import Scene
+
+    path = _recording(tmp_path / "old.mcap", None)  # as recordings were: no /scene channels
+    recording = read_recording(path)
+    assert recording.scene() is None and len(recording.object_poses()[0]) == 0
+    view = ReplayView(recording, port=_free_port())
+    assert view.world is None and all(not name.startswith("obj") for name in (
+        view.model.body(b).name for b in range(view.model.nbody)))
+    position, _ = view.body_poses(0.5)
+    assert position.shape == (view.model.nbody, 3)
+    SessionRecorder(tmp_path / "empty.mcap", scene=Scene()).close()
+    assert read_recording(tmp_path / "empty.mcap").scene().objects == ()
+
+
 def test_skeleton_segments_join_each_joint_to_its_parent():
     joints = np.arange(72, dtype=float).reshape(24, 3)
     segments = skeleton_segments(joints)
@@ -59,6 +170,7 @@ def test_a_recorded_session_plays_and_scrubs_on_a_timeline(tmp_path, capsys):
     try:
         session.start(threaded=False)
         session.start_recording(path)
+        ball = _push_ball(session.sim, (1.0, 0.8, 0.0))  # the default room's ball, rolling off to the left
         session.step_until(0.5)
         session.handle("raise both hands")
         session.step_until(4.0)
@@ -83,6 +195,14 @@ def test_a_recorded_session_plays_and_scrubs_on_a_timeline(tmp_path, capsys):
                 np.testing.assert_allclose(view.scene.bodies[pelvis].position, base_pos[k], atol=1e-9)
                 assert abs(view.slider.value - t) < 0.051
             assert "raise both hands" in view.command_text.content  # the commands typed by then
+            object_times, names, poses = recording.object_poses()
+            ball_body = view.model.body(ball).id
+            for t in (0.2, 2.0):  # and the ball where it rolled
+                view.seek(t)
+                k = int(np.searchsorted(object_times, t, side="right") - 1)
+                np.testing.assert_allclose(view.scene.bodies[ball_body].position, poses[k, names.index(ball), :3],
+                                           atol=1e-6)
+            assert view.scene.bodies[ball_body].position[1] > 0.2  # from -0.1 m
             view.seek(0.2)
             assert "no command yet" in view.command_text.content
             browser.click("Play")
@@ -144,6 +264,9 @@ def test_the_page_shows_the_robot_where_it_stands(live_view, tmp_path):
     time.sleep(2.0)
     without = _png_pixels(browser.screenshot())
     view.set_robot_visible(True)
+    r, g, b = (with_robot[..., k].astype(int) for k in (2, 1, 0))  # BGR
+    ball = (r > 150) & (g < 90) & (b < 90)  # the default room's red football, 1.4 m ahead of the robot
+    assert ball.sum() > 20, f"{ball.sum()} pixels of the ball on the page"
     changed = np.abs(with_robot.astype(int) - without.astype(int)).sum(axis=2) > 40  # (H, W)
     rows, cols = np.nonzero(changed)
     assert changed.sum() > 2000, f"only {changed.sum()} pixels belong to the robot"

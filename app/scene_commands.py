@@ -24,7 +24,7 @@ def scene_dump_command(spec: str, out: Path) -> int:
 
 
 def scene_check_command(spec: str) -> int:
-    from engine.scene import object_body_name
+    from engine.scene import FREE_KINDS_ALLOWED, object_body_name
     from robot.world import resolve_scene
 
     scene = resolve_scene(spec)
@@ -32,7 +32,7 @@ def scene_check_command(spec: str) -> int:
     print(f"--scene {spec}: a room of {room.size_m[0]:.2f} x {room.size_m[1]:.2f} m centred at ({room.center_xy[0]:.2f}, "
           f"{room.center_xy[1]:.2f}), walls {room.wall_height_m:.2f} m high, floor {room.floor.builtin}; "
           f"{len(scene.objects)} objects, none on the robot's start footprint")
-    for i, (obj, free) in enumerate(zip(scene.objects, scene.free_flags(("ball", "box")))):
+    for i, (obj, free) in enumerate(zip(scene.objects, scene.free_flags(FREE_KINDS_ALLOWED))):
         pos = ", ".join(f"{v:.2f}" for v in obj.pos)
         size = " x ".join(f"{v:.2f}" for v in obj.size)
         print(f"  {object_body_name(i, obj):<12} {'free' if free else 'static':<6} at ({pos}) m, {size} m")

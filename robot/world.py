@@ -31,7 +31,7 @@ import numpy as np
 from engine import rotations as rot
 from engine.data.clip import SceneObject
 from engine.errors import EgoPriMoError, SceneFileError
-from engine.scene import Room, Scene, Surface, object_body_name
+from engine.scene import FREE_KINDS_ALLOWED, Room, Scene, Surface, object_body_name
 
 SCENE_SPECS = "default | empty | seed:N | F.json"
 # x and y ranges (m, world) the standing G1 covers at the start: the bounding boxes of its geoms at
@@ -164,7 +164,7 @@ def describe_scene(scene: Scene) -> str:
     """One line: the objects and where they are (m), for the command line."""
     if not scene.objects:
         return "an empty room"
-    free = scene.free_flags(("ball", "box"))
+    free = scene.free_flags(FREE_KINDS_ALLOWED)  # as robot.g1 builds it
     items = [f"{obj.kind}{' (free)' if f else ''} at ({obj.pos[0]:.2f}, {obj.pos[1]:.2f})"
              for obj, f in zip(scene.objects, free)]
     return f"a room of {scene.room.size_m[0]:.1f} x {scene.room.size_m[1]:.1f} m: " + ", ".join(items)

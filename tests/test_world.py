@@ -104,10 +104,9 @@ def test_the_ball_rolls_when_kicked_and_stops_within_a_few_metres(furnished):
 
 def test_the_box_is_free_and_the_table_and_chair_stand(furnished):
     furnished.reset()
-    names = furnished.object_names
-    box, table = names.index("obj2_box"), names.index("obj0_table")
-    assert furnished._object_qpos[box] >= 0 and furnished._object_qpos[table] == -1
-    assert furnished._object_qpos[names.index("obj1_chair")] == -1
+    names, _, qpos = g1.scene_object_indices(furnished.model, furnished.scene)
+    assert names == furnished.object_names == ("obj0_table", "obj1_chair", "obj2_box", "obj3_ball")
+    assert qpos[0] == qpos[1] == -1 and qpos[2] >= 0 and qpos[3] >= 0  # the table and chair static
     joint = mujoco.mj_name2id(furnished.model, mujoco.mjtObj.mjOBJ_JOINT, "obj2_box_free")
     dof = furnished.model.jnt_dofadr[joint]
     furnished.data.qvel[dof + 2] = 2.0  # thrown up: it flies and lands

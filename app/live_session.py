@@ -225,6 +225,7 @@ class LiveSession:
         if self.feeder is not None:
             self.feeder.close()
         self.engine.close()
+        self.tracker.close()
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
@@ -389,6 +390,8 @@ class LiveSession:
                  f"t {self.clock_s:.1f} s", f"RTF {self.real_time_factor():.2f}",
                  f"re-plan {1e3 * s.last_replan_s:.0f} ms (median {1e3 * s.median_replan_s:.0f})",
                  f"plans {s.replans}", f"falls {self.tracker.falls}"]
+        if self.tracker.stepping:
+            parts.append(f"stepping (walk {self.tracker.walks + 1})")
         if s.errors:
             parts.append(f"errors {s.errors}")
         if self.recorder is not None:

@@ -72,6 +72,7 @@ def _resimulate(recording, times: np.ndarray, joints: np.ndarray, realtime: bool
     commands = list(recording.topic("/command"))
     reference = _recorded_reference(times, joints)
     sim = SimulatedG1(recording.scene(), realtime=realtime)  # an old recording (no scene): the empty room
+    tracker = None
     try:
         tracker = LiveTracker(sim)
         tracker.clock_offset_s = float(times[0])
@@ -89,6 +90,8 @@ def _resimulate(recording, times: np.ndarray, joints: np.ndarray, realtime: bool
             joint_errors.append(float(np.mean(np.abs(sim.observe().joint_pos_rad - report.q_ref_rad))))
         wall = time.perf_counter() - started
     finally:
+        if tracker is not None:
+            tracker.close()
         sim.close()
     print(f"replayed {times[-1] - times[0]:.2f} s: falls {tracker.falls}, real-time factor "
           f"{(times[-1] - times[0]) / wall:.2f}, joint tracking error (vs the retargeted reference) median "

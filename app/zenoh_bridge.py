@@ -474,6 +474,7 @@ class ZenohBridge:
                    "real_time_factor": _finite(self.session.real_time_factor()),
                    "falls": self.session.tracker.falls, "errors": s.errors,
                    "held": self.session.tracker.held_reason or None,
+                   "stepping": self.session.tracker.stepping, "walks": self.session.tracker.walks,
                    "dropped": {key: n for key, n in self.dropped.items() if n}}
         if request_id is not None:
             payload["id"] = request_id

@@ -6,6 +6,7 @@ controller's last message; a reproducer for the controller's work (issue 7).
 
     python bench/live_falls.py --duration 150        # ~5 min on 2 cores
     python bench/live_falls.py --idle --duration 600 # no input at all: does standing hold?
+    python bench/live_falls.py --prompts all         # walks, turns, a side step, a kick among thirteen kinds
 """
 
 from __future__ import annotations
@@ -15,11 +16,20 @@ import logging
 import os
 
 
+ALL_PROMPTS = ("walk forward", "wave your right hand", "turn left", "squat down", "walk backward", "clap your hands",
+               "turn right", "raise both hands", "side step to the left", "bow", "kick the ball",
+               "reach for the table", "stand still")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--duration", type=float, default=150.0, help="simulated seconds")
     parser.add_argument("--every", type=float, default=5.0, help="a new prompt every this many seconds")
     parser.add_argument("--idle", action="store_true", help="no prompts: the idle prompt's forecasts only")
+    parser.add_argument("--planted", action="store_true", help="the live robot's feet planted (no live stepping)")
+    parser.add_argument("--prompts", choices=("bench", "all"), default="bench",
+                        help="bench: the live bench's seven (gestures, squat, bow, stand still); all: thirteen kinds, "
+                             "walks, turns, a side step and a kick among them")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
@@ -30,14 +40,15 @@ def main() -> None:
     from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
     from engine.model_process import InProcessModel, faster_precision
     from engine.streaming import StreamConfig, StreamingEngine
-    from robot.live import LiveTracker
+    from robot.live import LiveConfig, LiveTracker
     from robot.sim import SimulatedG1
 
+    prompts = PROMPTS if args.prompts == "bench" else ALL_PROMPTS
     checkpoint = load_checkpoint(shipped_checkpoint_dir())
     engine = StreamingEngine(InProcessModel(checkpoint, bf16=faster_precision(checkpoint).bf16), StreamConfig())
     engine.start(0.0)
     sim = SimulatedG1(realtime=False)
-    tracker = LiveTracker(sim)
+    tracker = LiveTracker(sim, config=LiveConfig(stepping=not args.planted))
     tracker.reset(engine.joints_at)
     k, next_prompt, prompt = 0, 2.0, engine.status().prompt
     try:
@@ -46,7 +57,7 @@ def main() -> None:
             before = engine.status().replans
             engine.advance(t)
             if t >= next_prompt and not args.idle:
-                prompt = PROMPTS[k % len(PROMPTS)]
+                prompt = prompts[k % len(prompts)]
                 k += 1
                 next_prompt += args.every
                 engine.prompt(prompt)
@@ -58,14 +69,15 @@ def main() -> None:
             if report.fell is not None:
                 fell = report.fell
                 print(f"fall at {t:.1f} s under {prompt!r}: {fell.reason} (trunk tilt {fell.trunk_tilt_deg:.0f} deg, "
-                      f"pelvis {fell.pelvis_height_m:.2f} m)", flush=True)
+                      f"pelvis {fell.pelvis_height_m:.2f} m{', stepping' if tracker.stepping else ''})", flush=True)
                 tracker.reset(engine.joints_at)
     finally:
         engine.close()
+        tracker.close()
         sim.close()
     stats = tracker.controller.stats
     print(f"{args.duration:g} s: {tracker.falls} falls, {stats.qp_failures} failed QP solves, "
-          f"{tracker.speed_limited_ticks} speed-limited ticks of {stats.ticks}")
+          f"{tracker.speed_limited_ticks} speed-limited ticks of {stats.ticks}, {tracker.walks} walks stepped")
 
 
 if __name__ == "__main__":

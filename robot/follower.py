@@ -107,6 +107,12 @@ class ReferenceFollower:
     def stepping(self) -> bool:
         return self.footwork is not None
 
+    def walk(self, plan, t_s: float) -> None:
+        """Step along a walk planned while following (the live robot: robot.footwork.SampledWalk
+        or robot.stepping.WalkPlan, anything with targets(t_s) and duration_s), from t_s on; the
+        footwork is done when the walk is."""
+        self.footwork = PlannedWalk(plan, t_s - self.started_s)
+
     def tick(self, state: RobotState, t_s: float) -> np.ndarray:
         """Set the controller's reference for t_s and step it: (29,) torques N m. Errors of the
         source or the controller (ControlReferenceError, ...) propagate; nothing is set then."""
@@ -175,3 +181,23 @@ def tilt_limited(R_world: np.ndarray, max_tilt_deg: float) -> np.ndarray:
     axis = axis / norm if norm > 1e-9 else np.array([1.0, 0.0, 0.0])  # upside down: any level axis
     back = rot.axis_angle_to_matrix(axis * (tilt - limit))  # turns z back toward upright
     return np.asarray(back) @ R_world
+
+
+class PlannedWalk:
+    """One planned walk as a follower's footwork (what StepSequence is for a known motion):
+    its targets from `offset_s` (follower time) on."""
+
+    def __init__(self, plan, offset_s: float):
+        self.plan, self.offset_s = plan, float(offset_s)
+        self.footsteps = int(getattr(plan, "n_steps", 0))
+        self.swings_done = 0
+        self.done = False
+
+    def targets(self, t_s: float, controller=None) -> StepTargets:
+        u = t_s - self.offset_s
+        self.done = u >= self.plan.duration_s
+        return self.plan.targets(u)
+
+    def restart(self) -> None:
+        self.done = False
+

@@ -42,8 +42,9 @@ import numpy as np
 
 from engine import rotations as rot
 from engine.errors import EgoPriMoError
-from robot.control import FallEvent, WholeBodyController
+from robot.control import SOLE_FRAMES, FallEvent, WholeBodyController, flatten_sole
 from robot.follower import FollowConfig, FollowTarget, ReferenceFollower
+from robot.footwork import FootworkPlanner, SampledWalk
 from robot.reference import ReferenceFrame
 from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, check_joints, yaw_of
 from robot.sim import SimulatedG1
@@ -68,6 +69,18 @@ class LiveConfig:
     max_joint_speed_rad_s: float = 4.0  # the reference the motors see moves no joint faster than this
     max_squat_m: float = 0.2  # the CoM target goes at most this far below standing (deeper squats sank, fell)
     max_torso_tilt_deg: float = 40.0  # the torso target leans at most this far from upright
+    # stepping: where the reference's feet go over the next step_horizon_s decides a walk (planned in a process of
+    # its own, robot.footwork), at most walk_max_m / walk_max_turn_deg at a time, from where the robot stands; the
+    # robot walks at its own pace and looks again when the walk is done. Off: the feet stay planted
+    stepping: bool = True
+    step_horizon_s: float = 2.0
+    # the reference's feet move less than this and turn less than ... (a "stand still" or a wave from the model
+    # shuffles them 0.1-0.2 m and 3-7 deg over 2 s; a walk moves them 1-3 m, a turn 40-90 deg)
+    step_min_move_m: float = 0.3
+    step_min_turn_deg: float = 20.0  # ... this over the horizon: no walk
+    walk_max_m: float = 0.6
+    walk_max_turn_deg: float = 60.0
+    step_look_every_s: float = 0.5  # how often the planted robot looks whether the reference walks
 
 
 @dataclass
@@ -194,6 +207,22 @@ class LiveTracker:
         self.holds = 0
         self._source: OnlineReference | None = None
         self._last_target: FollowTarget | None = None  # what a hold keeps
+        self.planner = FootworkPlanner() if config.stepping else None  # walks planned in a process of their own
+        self._walk_ticket: int | None = None
+        self._walk_anchor: tuple[Stance, Stance] | None = None  # (reference, robot) stances tied when a walk began
+        self._next_look_s = 0.0
+        self.walks = 0  # walks stepped to their end
+        self.walk_error = ""  # why the last walk could not be planned ("" if it could)
+
+    @property
+    def stepping(self) -> bool:
+        """The robot is stepping along a planned walk."""
+        return self.follower.stepping
+
+    def close(self) -> None:
+        """End the footwork planner's process (the tracker is not used after)."""
+        if self.planner is not None:
+            self.planner.close()
 
     @property
     def clock_s(self) -> float:
@@ -215,10 +244,13 @@ class LiveTracker:
         state = self.sim.observe()
         self.controller.reset(state)
         q_stand = np.asarray(state.joint_pos_rad, float).copy()
-        self._yaw_sim0 = yaw_of(self.controller.robot.get_T_world_frame("pelvis")[:3, :3])
         self._last_target = FollowTarget(q_stand, np.zeros_like(q_stand), np.zeros(3),
                                          self.controller.robot.get_T_world_frame("torso_link")[:3, :3].copy())
         self.held_reason = ""
+        if self.planner is not None:
+            self.planner.cancel()
+        self._walk_anchor = None
+        self._next_look_s = self.clock_s + self.config.ramp_in_s  # stepping waits for the ramp-in
         try:
             self._take_up_reference(joints_at, q_stand)
         except REFERENCE_FAILURES as error:
@@ -248,8 +280,9 @@ class LiveTracker:
         return True
 
     def _take_up_reference(self, joints_at: Callable[[float], np.ndarray], q_from: np.ndarray) -> None:
-        """The retargeter restarted at the reference's current frame, and the ramp-in from q_from."""
-        self._source = OnlineReference(self.retargeter, joints_at, self.clock_s, self._yaw_sim0, self.config)
+        """The retargeter restarted at the reference's current frame, its heading put on the
+        way the robot's feet point now (after a walk or a turn too), and the ramp-in from q_from."""
+        self._source = OnlineReference(self.retargeter, joints_at, self.clock_s, self._stance_heading(), self.config)
         self.follower.start(self._source, self.clock_s, q_from)
 
     def tick(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
@@ -289,11 +322,13 @@ class LiveTracker:
 
     def _follow(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
         t = self.clock_s
+        if self.planner is not None:
+            self._footwork(joints_at, t)
         self._source.joints_at = joints_at
         tau = self.follower.tick(self.sim.observe(), t)
         errors = self._source.pop_errors()
         self.reference_errors += len(errors)
-        self.walking_reference |= self._source.walking
+        self.walking_reference |= self._source.walking and self.planner is None  # stepping: it walks
         self._last_target = self.follower.last_target
         solve_times = self.controller.stats.solve_times_s
         if len(solve_times) > 2 * SOLVE_TIMES_KEPT:  # a live session runs for hours: keep the recent ones
@@ -304,6 +339,134 @@ class LiveTracker:
         self.sim.act(tau)
         self.sim.step(self.controller.config.physics_steps_per_tick)
         return report
+
+
+    def _stance_heading(self) -> float:
+        """The way the robot's soles point (rad about z; the circular mean of both), as last measured."""
+        yaws = [yaw_of(self.controller.robot.get_T_world_frame(f)[:3, :3]) for f in SOLE_FRAMES]
+        return float(math.atan2(sum(map(math.sin, yaws)), sum(map(math.cos, yaws))))
+
+    # -- stepping
+    def _footwork(self, joints_at: Callable[[float], np.ndarray], t: float) -> None:
+        """Start, end or ask for a walk (each tick, before the follower's tick). Planted, the
+        robot looks every step_look_every_s whether the reference walks; a walk it asks for
+        is stepped once planned; at a walk's end it asks for the next one at once if the
+        reference still walks, standing (legs at the stand pose) until it comes, and is
+        planted again (following the reference's posture) once it stands."""
+        answer = self.planner.poll()
+        if answer is not None:
+            _, walk = answer
+            if isinstance(walk, SampledWalk):
+                self.walk_error = ""
+                self.follower.walk(walk, t)
+                return
+            self.walk_error = walk
+            log.warning("live: a walk could not be planned: %s", walk)
+            if self.follower.stepping:  # standing at a walk's end: planted again there
+                self._replant(joints_at, t)
+            return
+        if self.planner.busy:
+            return
+        walk = self.follower.footwork
+        if walk is not None and not walk.done:
+            return
+        if walk is not None:  # a walk has just ended
+            self.walks += 1
+            goal = self._walk_goal(joints_at, t)
+            if goal is None:
+                self._replant(joints_at, t)
+            else:
+                self._request_walk(goal)
+            return
+        if t < self._next_look_s:
+            return
+        self._next_look_s = t + self.config.step_look_every_s
+        goal = self._walk_goal(joints_at, t)
+        if goal is not None:
+            self._request_walk(goal)
+
+    def _replant(self, joints_at: Callable[[float], np.ndarray], t: float) -> None:
+        """Follow the reference's posture again with the feet where they stand, ramping in
+        from the pose now; the controller's standing balance (its planted soles, its CoM
+        target) moves to the new stance first (kept where the walk started, the CoM target
+        sat behind the new soles and the robot fell backwards 1.8 s after its first walk)."""
+        state = self.sim.observe()
+        self.controller.reset(state)
+        self._take_up_reference(joints_at, np.asarray(state.joint_pos_rad, float))
+        self._next_look_s = t + self.config.step_look_every_s
+
+    def _request_walk(self, goal: tuple[np.ndarray, np.ndarray]) -> None:
+        soles = [flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES]
+        self._walk_ticket = self.planner.request(soles[0], soles[1], self.controller.robot.com_world(), goal)
+
+    def _walk_goal(self, joints_at: Callable[[float], np.ndarray], t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The stance to walk to next, or None when there is nothing to step.
+
+        The robot goes the way the reference's feet go, at its own pace, re-anchored on
+        where it stands: when the planted robot sees the reference's feet move or turn over
+        the next step_horizon_s, the reference's stance then and the robot's are tied (the
+        anchor); from there on the robot should stand where the anchor's robot stance,
+        moved as the reference has moved since (to step_horizon_s ahead), puts it. Each walk
+        goes at most walk_max_m / walk_max_turn_deg of the way; once the robot is there
+        (within step_min_move_m / step_min_turn_deg) the anchor is let go."""
+        c = self.config
+        ref_now, ref_ahead = (_stance(check_joints(joints_at(time_s)[None])[0]) for time_s in (t, t + c.step_horizon_s))
+        robot = self._robot_stance()
+        if self._walk_anchor is None:
+            if _small(_relative(ref_now, ref_ahead), c):
+                return None
+            self._walk_anchor = (ref_now, robot)
+        ref0, robot0 = self._walk_anchor
+        target = _compose(robot0, _relative(ref0, ref_ahead))
+        dx, dy, dyaw = _relative(robot, target)
+        if _small((dx, dy, dyaw), c):
+            self._walk_anchor = None
+            return None
+        scale = min(1.0, c.walk_max_m / max(math.hypot(dx, dy), 1e-9))
+        limit = math.radians(c.walk_max_turn_deg)
+        x, y, yaw = _compose(robot, (dx * scale, dy * scale, float(np.clip(dyaw, -limit, limit))))
+        left, right = (flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
+        spacing = float(np.linalg.norm(left[:2, 3] - right[:2, 3]))
+        R_goal = rot.rotation_about_z(yaw)
+        goal = []
+        for side_sign in (1.0, -1.0):  # left, right
+            T = np.eye(4)
+            T[:3, :3] = R_goal
+            T[:2, 3] = np.array([x, y]) + R_goal[:2, :2] @ np.array([0.0, side_sign * spacing / 2])
+            goal.append(T)
+        return goal[0], goal[1]
+
+    def _robot_stance(self) -> tuple[float, float, float]:
+        """(x m, y m, heading rad) of the robot's soles as last measured: their midpoint, their mean heading."""
+        left, right = (self.controller.robot.get_T_world_frame(f) for f in SOLE_FRAMES)
+        mid = 0.5 * (left[:2, 3] + right[:2, 3])
+        return float(mid[0]), float(mid[1]), self._stance_heading()
+
+
+Stance = tuple[float, float, float]  # (x m, y m, heading rad) on the floor
+
+
+def _stance(joints: np.ndarray) -> Stance:
+    """SMPL joints' (24, 3) stance: the ankles' midpoint and the feet's heading."""
+    mid = 0.5 * (joints[SMPL_LEFT_ANKLE, :2] + joints[SMPL_RIGHT_ANKLE, :2])
+    return float(mid[0]), float(mid[1]), feet_heading_rad(joints)
+
+
+def _relative(a: Stance, b: Stance) -> Stance:
+    """b seen from a (a^-1 b on the floor)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return c * dx + s * dy, -s * dx + c * dy, (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi
+
+
+def _compose(a: Stance, d: Stance) -> Stance:
+    """d, given in a's frame, in the world (a d on the floor)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1], a[2] + d[2]
+
+
+def _small(d: Stance, config: LiveConfig) -> bool:
+    return math.hypot(d[0], d[1]) < config.step_min_move_m and abs(d[2]) < math.radians(config.step_min_turn_deg)
 
 
 def _frame_at(t_s: float) -> int:

@@ -201,3 +201,15 @@ def test_config_is_validated():
         ControllerConfig(com_xy_weight=-1.0)
     with pytest.raises(ValueError, match="sole_contact must be 'corners' or 'planar'"):
         ControllerConfig(sole_contact="flat")
+
+
+def test_standing_feet_do_not_creep_on_the_floor():
+    """MuJoCo's soft friction let standing soles creep apart (~0.3 mm/s: 3.2 cm in 100 s, and an idle
+    live robot fell once its stance had widened); with the noslip solver (robot.g1.NOSLIP_ITERATIONS)
+    they stay put."""
+    sim = SimulatedG1(realtime=False)
+    controller = WholeBodyController()
+    result = track(sim, stand_motion(sim, 15.0), controller, ramp_in_s=0.0)
+    assert result.falls == 0
+    assert result.foot_slip_m < 1e-3, f"the soles crept {1e3 * result.foot_slip_m:.1f} mm in 15 s"
+    sim.close()

@@ -31,13 +31,27 @@ def sim():
     sim.close()
 
 
+@pytest.fixture()
+def trackers():
+    """LiveTracker(sim, ...) made here are closed (their footwork planner's process ends) after the test."""
+    made = []
+
+    def make(*args, **kwargs):
+        made.append(LiveTracker(*args, **kwargs))
+        return made[-1]
+
+    yield make
+    for tracker in made:
+        tracker.close()
+
+
 def _wrist_z(tracker):
     return float(tracker.controller.robot.get_T_world_frame("right_wrist_yaw_link")[2, 3])
 
 
-def test_a_jumping_reference_is_followed_at_the_speed_limit_without_a_fall(sim):
+def test_a_jumping_reference_is_followed_at_the_speed_limit_without_a_fall(sim, trackers):
     down, up = _pose(False), _pose(True)
-    tracker = LiveTracker(sim, config=LiveConfig(max_joint_speed_rad_s=4.0))
+    tracker = trackers(sim, config=LiveConfig(max_joint_speed_rad_s=4.0))
     reference = lambda t_s: up if t_s >= 1.0 else down  # noqa: E731
     tracker.reset(reference)
     targets, wrist = [], []
@@ -54,11 +68,11 @@ def test_a_jumping_reference_is_followed_at_the_speed_limit_without_a_fall(sim):
     assert tracker.falls == 0
 
 
-def test_bad_reference_frames_never_reach_the_motors(sim):
+def test_bad_reference_frames_never_reach_the_motors(sim, trackers):
     down = _pose(False)
     broken = down.copy()
     broken[5] = np.nan
-    tracker = LiveTracker(sim)
+    tracker = trackers(sim)
     tracker.reset(lambda t_s: down)
     while tracker.clock_s < 0.6:
         tracker.tick(lambda t_s: down)
@@ -72,12 +86,12 @@ def test_bad_reference_frames_never_reach_the_motors(sim):
     assert tracker.falls == 0
 
 
-def test_a_reference_refused_at_the_restart_holds_the_pose_until_a_good_one(sim):
+def test_a_reference_refused_at_the_restart_holds_the_pose_until_a_good_one(sim, trackers):
     """The loop never dies on a bad reference: the robot holds its pose (the e-stop), says why,
     and follows again once release() finds a good reference."""
     up = _pose(True)
     absurd = np.full((24, 3), 1e308)
-    tracker = LiveTracker(sim)
+    tracker = trackers(sim)
     tracker.reset(lambda t_s: absurd)  # what a (re)start reads first is refused
     assert "the reference at the restart was refused" in tracker.held_reason and "beyond 10.0 m" in tracker.held_reason
     base_z = []
@@ -108,7 +122,7 @@ def test_tilt_limit_leans_back_to_the_limit_and_keeps_the_heading():
     assert np.allclose(limited.T @ limited, np.eye(3), atol=1e-9)
 
 
-def test_a_squat_deeper_than_the_robot_holds_is_followed_to_the_limit(sim):
+def test_a_squat_deeper_than_the_robot_holds_is_followed_to_the_limit(sim, trackers):
     pose, trans = sk.rest_pose_upright(1)
     for shoulder, angle in ((SMPL_L_SHOULDER, -1.3), (SMPL_R_SHOULDER, 1.3)):
         pose[0, shoulder] = [0, 0, angle]
@@ -118,7 +132,7 @@ def test_a_squat_deeper_than_the_robot_holds_is_followed_to_the_limit(sim):
     deep[0, 4] = deep[0, 5] = [2.2, 0, 0]  # knees bent
     deep_joints = sk.joints_from_pose(deep, trans)[0]
     deep_joints -= [0, 0, deep_joints[:, 2].min() - standing[:, 2].min()]  # soles back on the floor
-    tracker = LiveTracker(sim, config=LiveConfig(max_squat_m=0.2))
+    tracker = trackers(sim, config=LiveConfig(max_squat_m=0.2, stepping=False))  # this squat's ankles move
     reference = lambda t_s: deep_joints if t_s >= 0.8 else standing  # noqa: E731
     tracker.reset(reference)
     com_z = []
@@ -131,7 +145,7 @@ def test_a_squat_deeper_than_the_robot_holds_is_followed_to_the_limit(sim):
     assert tracker.falls == 0
 
 
-def test_a_reference_that_turns_on_the_spot_does_not_twist_the_planted_robot(sim):
+def test_a_reference_that_turns_on_the_spot_does_not_twist_the_planted_robot(sim, trackers):
     """A whole-body turn (90 deg in 3 s, the model's "stand still" drifts ~35 deg in 90 s) is
     turned back onto the planted feet: the torso target keeps the feet's heading, the soles do
     not spin on the floor, and the tracker says the reference turns."""
@@ -146,7 +160,7 @@ def test_a_reference_that_turns_on_the_spot_does_not_twist_the_planted_robot(sim
         return down @ rot.rotation_about_z(yaw).T
 
     assert abs(feet_heading_rad(turned(5.0)) - feet_heading_rad(down) - np.radians(90.0)) < 1e-6
-    tracker = LiveTracker(sim)
+    tracker = trackers(sim, config=LiveConfig(stepping=False))  # the feet planted
     tracker.reset(turned)
     soles0 = [yaw_of(tracker.controller.robot.get_T_world_frame(f)[:3, :3]) for f in ("left_foot", "right_foot")]
     while tracker.clock_s < 5.0:
@@ -156,3 +170,40 @@ def test_a_reference_that_turns_on_the_spot_does_not_twist_the_planted_robot(sim
     torso_yaw = yaw_of(tracker.controller.robot.get_T_world_frame("torso_link")[:3, :3])
     assert abs(np.degrees(torso_yaw)) < 10.0
     assert tracker.walking_reference and tracker.falls == 0
+
+
+
+def _standing() -> np.ndarray:
+    return _pose(False)
+
+
+@pytest.mark.parametrize("kind", ["walk", "left", "right"])
+def test_the_live_robot_steps_where_the_reference_walks_and_turns(sim, trackers, kind):
+    """A reference that walks forward (0.5 m/s) or turns on the spot (90 deg in 3 s) is stepped:
+    walks planned in the footwork process from where the robot stands, at its own pace, no fall."""
+    from engine import rotations as rot
+    from robot.retarget import yaw_of
+
+    stand = _standing()
+
+    def reference(t_s: float) -> np.ndarray:
+        u = max(0.0, t_s - 1.0)
+        if kind == "walk":
+            return stand + np.array([0.5 * min(u, 6.0), 0.0, 0.0])
+        sign = 1.0 if kind == "left" else -1.0
+        return stand @ rot.rotation_about_z(sign * np.radians(90.0) * min(u / 3.0, 1.0)).T
+
+    tracker = trackers(sim)
+    tracker.reset(reference)
+    stepped = False
+    while tracker.clock_s < 9.0:
+        assert tracker.tick(reference).fell is None
+        stepped |= tracker.stepping
+    state = sim.observe()
+    yaw_deg = np.degrees(yaw_of(np.asarray(rot.quat_wxyz_to_matrix(state.base_quat_wxyz))))
+    assert stepped and tracker.falls == 0 and tracker.walk_error == ""
+    if kind == "walk":
+        assert state.base_pos_m[0] > 0.3 and abs(yaw_deg) < 10, (state.base_pos_m, yaw_deg)
+    else:
+        assert (yaw_deg > 30) if kind == "left" else (yaw_deg < -30), yaw_deg
+        assert np.linalg.norm(state.base_pos_m[:2]) < 0.2

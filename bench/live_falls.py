@@ -27,6 +27,7 @@ def main() -> None:
     parser.add_argument("--every", type=float, default=5.0, help="a new prompt every this many seconds")
     parser.add_argument("--idle", action="store_true", help="no prompts: the idle prompt's forecasts only")
     parser.add_argument("--planted", action="store_true", help="the live robot's feet planted (no live stepping)")
+    parser.add_argument("--walks", action="store_true", help="print each walk the robot steps (and its warnings)")
     parser.add_argument("--prompts", choices=("bench", "all"), default="bench",
                         help="bench: the live bench's seven (gestures, squat, bow, stand still); all: thirteen kinds, "
                              "walks, turns, a side step and a kick among them")
@@ -36,6 +37,10 @@ def main() -> None:
 
     torch.set_num_threads(1)
     logging.disable(logging.WARNING)  # the controller's per-tick warnings; falls are printed below
+    if args.walks:  # each walk the live robot steps, as it starts
+        logging.disable(logging.NOTSET)
+        logging.basicConfig(level=logging.ERROR, format="%(message)s")
+        logging.getLogger("robot.live").setLevel(logging.INFO)
     from app.bench_live import PROMPTS
     from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
     from engine.model_process import InProcessModel, faster_precision
@@ -58,6 +63,8 @@ def main() -> None:
             engine.advance(t)
             if t >= next_prompt and not args.idle:
                 prompt = prompts[k % len(prompts)]
+                if args.walks:
+                    print(f"t {t:.1f} s: {prompt!r}", flush=True)
                 k += 1
                 next_prompt += args.every
                 engine.prompt(prompt)

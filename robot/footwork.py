@@ -18,11 +18,13 @@ placo's trajectory is not), queried like robot.stepping.WalkPlan.
 from __future__ import annotations
 
 import logging
+import math
 import multiprocessing
 from dataclasses import dataclass
 
 import numpy as np
 
+from engine import rotations as rot
 from engine.errors import EgoPriMoError
 from robot.control import StepTargets
 from robot.stepping import StepConfig, WalkPlan, WalkPlanError
@@ -77,6 +79,27 @@ class SampledWalk:
     def end_soles(self) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) (4, 4) where the walk leaves the feet."""
         return self.soles[-1, 0], self.soles[-1, 1]
+
+
+@dataclass(frozen=True)
+class StandStill:
+    """Standing where the soles are for duration_s, as a walk's targets: both feet support,
+    the capture point and ZMP at their middle, the trunk upright along their heading. The
+    live robot does this before a walk when it is not at rest: the follower, stepping,
+    brings the legs and arms to the stand pose, and the walk then starts from there."""
+
+    soles: tuple[np.ndarray, np.ndarray]  # (left, right) (4, 4) flattened sole poses, world
+    duration_s: float
+    n_steps: int = 0
+
+    def targets(self, t_s: float) -> StepTargets:
+        left, right = self.soles
+        mid = 0.5 * (left[:2, 3] + right[:2, 3])
+        yaws = [math.atan2(T[1, 0], T[0, 0]) for T in (left, right)]
+        heading = math.atan2(sum(map(math.sin, yaws)), sum(map(math.cos, yaws)))
+        return StepTargets(T_world_sole=(left, right), v_world_sole_m_s=(np.zeros(3), np.zeros(3)),
+                           supports=(True, True), dcm_xy_m=mid.copy(), zmp_xy_m=mid.copy(),
+                           R_world_trunk=rot.rotation_about_z(heading))
 
 
 class FootworkPlannerError(EgoPriMoError, RuntimeError):

@@ -44,7 +44,7 @@ from engine import rotations as rot
 from engine.errors import EgoPriMoError
 from robot.control import SOLE_FRAMES, FallEvent, WholeBodyController, flatten_sole
 from robot.follower import FollowConfig, FollowTarget, ReferenceFollower
-from robot.footwork import FootworkPlanner, SampledWalk
+from robot.footwork import FootworkPlanner, SampledWalk, StandStill
 from robot.reference import ReferenceFrame
 from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, check_joints, yaw_of
 from robot.sim import SimulatedG1
@@ -78,8 +78,13 @@ class LiveConfig:
     # shuffles them 0.1-0.2 m and 3-7 deg over 2 s; a walk moves them 1-3 m, a turn 40-90 deg)
     step_min_move_m: float = 0.3
     step_min_turn_deg: float = 20.0  # ... this over the horizon: no walk
-    walk_max_m: float = 0.6
-    walk_max_turn_deg: float = 60.0
+    walk_max_m: float = 0.4
+    walk_max_turn_deg: float = 30.0
+    # a walk starts from rest: a robot further than settle_tolerance_rad from the stand pose (any joint) or whose
+    # pelvis moves faster than settle_speed_m_s first stands still for settle_s, legs and arms to the stand pose
+    settle_tolerance_rad: float = 0.3
+    settle_speed_m_s: float = 0.1
+    settle_s: float = 1.0
     step_look_every_s: float = 0.5  # how often the planted robot looks whether the reference walks
 
 
@@ -359,6 +364,7 @@ class LiveTracker:
             if isinstance(walk, SampledWalk):
                 self.walk_error = ""
                 self.follower.walk(walk, t)
+                log.info("live: stepping a walk of %d steps (%.1f s) from t=%.2f s", walk.n_steps, walk.duration_s, t)
                 return
             self.walk_error = walk
             log.warning("live: a walk could not be planned: %s", walk)
@@ -370,8 +376,8 @@ class LiveTracker:
         walk = self.follower.footwork
         if walk is not None and not walk.done:
             return
-        if walk is not None:  # a walk has just ended
-            self.walks += 1
+        if walk is not None:  # a walk (or the settling before one) has just ended
+            self.walks += 0 if isinstance(walk.plan, StandStill) else 1
             goal = self._walk_goal(joints_at, t)
             if goal is None:
                 self._replant(joints_at, t)
@@ -382,8 +388,20 @@ class LiveTracker:
             return
         self._next_look_s = t + self.config.step_look_every_s
         goal = self._walk_goal(joints_at, t)
-        if goal is not None:
+        if goal is None:
+            return
+        if self._at_rest():
             self._request_walk(goal)
+        else:  # settle first: legs and arms to the stand pose, the balance between the feet; then the walk
+            soles = tuple(flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
+            self.follower.walk(StandStill(soles, self.config.settle_s), t)
+
+    def _at_rest(self) -> bool:
+        """The robot stands near the stand pose, its pelvis nearly still: a walk can start."""
+        state = self.sim.observe()
+        off = np.abs(np.asarray(state.joint_pos_rad, float) - self.controller.stand_joint_pos_rad).max()
+        return (off < self.config.settle_tolerance_rad
+                and float(np.linalg.norm(state.base_lin_vel_m_s[:2])) < self.config.settle_speed_m_s)
 
     def _replant(self, joints_at: Callable[[float], np.ndarray], t: float) -> None:
         """Follow the reference's posture again with the feet where they stand, ramping in

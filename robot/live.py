@@ -80,6 +80,10 @@ class LiveConfig:
     step_min_turn_deg: float = 20.0  # ... this over the horizon: no walk
     walk_max_m: float = 0.4
     walk_max_turn_deg: float = 30.0
+    # the robot lags the reference's way by at most this much: the rest is let go (a 0.5 m/s walk ahead of a
+    # 0.1 m/s robot would otherwise keep it walking for half a minute after the prompt stopped)
+    max_lag_m: float = 0.8
+    max_lag_turn_deg: float = 60.0
     # a walk starts from rest: a robot further than settle_tolerance_rad from the stand pose (any joint) or whose
     # pelvis moves faster than settle_speed_m_s first stands still for settle_s, legs and arms to the stand pose
     settle_tolerance_rad: float = 0.3
@@ -425,8 +429,9 @@ class LiveTracker:
         the next step_horizon_s, the reference's stance then and the robot's are tied (the
         anchor); from there on the robot should stand where the anchor's robot stance,
         moved as the reference has moved since (to step_horizon_s ahead), puts it. Each walk
-        goes at most walk_max_m / walk_max_turn_deg of the way; once the robot is there
-        (within step_min_move_m / step_min_turn_deg) the anchor is let go."""
+        goes at most walk_max_m / walk_max_turn_deg of the way; the robot lags at most
+        max_lag_m / max_lag_turn_deg behind (beyond, the anchor slides along); once the robot
+        is there (within step_min_move_m / step_min_turn_deg) the anchor is let go."""
         c = self.config
         ref_now, ref_ahead = (_stance(check_joints(joints_at(time_s)[None])[0]) for time_s in (t, t + c.step_horizon_s))
         robot = self._robot_stance()
@@ -440,6 +445,10 @@ class LiveTracker:
         if _small((dx, dy, dyaw), c):
             self._walk_anchor = None
             return None
+        lag = max(math.hypot(dx, dy) / c.max_lag_m, abs(dyaw) / math.radians(c.max_lag_turn_deg))
+        if lag > 1.0:  # too far behind: the robot is not to catch up, only to go on; the anchor slides
+            dx, dy, dyaw = dx / lag, dy / lag, dyaw / lag
+            self._walk_anchor = (ref_ahead, _compose(robot, (dx, dy, dyaw)))
         scale = min(1.0, c.walk_max_m / max(math.hypot(dx, dy), 1e-9))
         limit = math.radians(c.walk_max_turn_deg)
         x, y, yaw = _compose(robot, (dx * scale, dy * scale, float(np.clip(dyaw, -limit, limit))))

@@ -207,3 +207,19 @@ def test_the_live_robot_steps_where_the_reference_walks_and_turns(sim, trackers,
     else:
         assert (yaw_deg > 20) if kind == "left" else (yaw_deg < -20), yaw_deg  # ~5 deg/s: its own pace
         assert np.linalg.norm(state.base_pos_m[:2]) < 0.2
+
+
+def test_a_walk_goes_at_most_its_length_and_the_robot_lags_at_most_its_lag(sim, trackers):
+    """A reference 3 m ahead in 2 s: the next walk goes 0.4 m (walk_max_m) the reference's way, and
+    the robot is tied to at most 0.8 m (max_lag_m) behind it: it is never asked to catch up."""
+    stand = _standing()
+    far = stand + np.array([3.0, 0.0, 0.0])
+    reference = lambda t_s: stand if t_s < 0.5 else far  # noqa: E731
+    tracker = trackers(sim, config=LiveConfig(walk_max_m=0.4, max_lag_m=0.8))
+    tracker.reset(reference)
+    left, right = tracker._walk_goal(reference, 0.0)
+    start_x = tracker._robot_stance()[0]
+    assert 0.5 * (left[0, 3] + right[0, 3]) - start_x == pytest.approx(0.4, abs=1e-3)
+    assert tracker._walk_anchor[1][0] - start_x == pytest.approx(0.8, abs=1e-3)  # the anchor slid: 0.8 m, not 3
+    left, right = tracker._walk_goal(lambda t_s: far, 0.0)  # the reference stands there: 0.8 m still to go
+    assert 0.5 * (left[0, 3] + right[0, 3]) - start_x == pytest.approx(0.4, abs=1e-3)

@@ -126,7 +126,7 @@ class OnlineReference:
         self._errors: list[str] = []
         self._feet0: tuple[np.ndarray, float] | None = None  # the reference's feet at the start: midpoint xy, heading
         k = _frame_at(self.clock0_s)
-        joints0 = self._planted(check_joints(joints_at(k / REFERENCE_FPS)[None])[0])
+        joints0 = self._planted(*_checked_about_pelvis(joints_at(k / REFERENCE_FPS), k))
         retargeter.reset(joints0)
         robot = retargeter.robot
         self._R_align = rot.rotation_about_z(yaw_sim0_rad - yaw_of(robot.get_T_world_frame("pelvis")[:3, :3]))
@@ -161,24 +161,25 @@ class OnlineReference:
         return errors
 
     def _retarget(self, k: int) -> None:
-        joints = self._planted(check_joints(self.joints_at(k / REFERENCE_FPS)[None], k)[0])
+        joints = self._planted(*_checked_about_pelvis(self.joints_at(k / REFERENCE_FPS), k))
         self.retargeter.step(joints, (True, True))
         self._frames[k] = self._read_retargeter()
 
-    def _planted(self, joints: np.ndarray) -> np.ndarray:
+    def _planted(self, joints: np.ndarray, pelvis_xy: np.ndarray) -> np.ndarray:
         """(24, 3) the reference moved and turned about z so that its feet stay where, and
         point where, they were at the start: the feet are planted, so the body's posture
         over its feet is what the robot can follow. A shuffle of the feet, kept, would lean
         the robot over its planted soles; a turn of the whole body, kept, would twist the
         torso target against the planted feet until the soles spin on the floor (a "stand
-        still" reference drifts ~35 deg in 90 s, and that felled an idle robot)."""
+        still" reference drifts ~35 deg in 90 s, and that felled an idle robot). joints: about
+        their pelvis (`_checked_about_pelvis`), which stood at pelvis_xy in the engine's world."""
         feet_xy = 0.5 * (joints[SMPL_LEFT_ANKLE, :2] + joints[SMPL_RIGHT_ANKLE, :2])
         heading = feet_heading_rad(joints)
         if self._feet0 is None:
-            self._feet0 = (feet_xy, heading)
-        feet0_xy, heading0 = self._feet0
+            self._feet0 = (feet_xy, heading, pelvis_xy + feet_xy)
+        feet0_xy, heading0, feet0_world_xy = self._feet0
         turn = (heading - heading0 + math.pi) % (2 * math.pi) - math.pi
-        if (np.linalg.norm(feet_xy - feet0_xy) >= self.config.walk_warning_m
+        if (np.linalg.norm(pelvis_xy + feet_xy - feet0_world_xy) >= self.config.walk_warning_m
                 or abs(turn) >= math.radians(self.config.turn_warning_deg)):
             self.walking = True
         R_back = rot.rotation_about_z(-turn)[:2, :2]
@@ -433,7 +434,8 @@ class LiveTracker:
         max_lag_m / max_lag_turn_deg behind (beyond, the anchor slides along); once the robot
         is there (within step_min_move_m / step_min_turn_deg) the anchor is let go."""
         c = self.config
-        ref_now, ref_ahead = (_stance(check_joints(joints_at(time_s)[None])[0]) for time_s in (t, t + c.step_horizon_s))
+        ref_now, ref_ahead = (_stance(*_checked_about_pelvis(joints_at(time_s), 0))
+                              for time_s in (t, t + c.step_horizon_s))
         robot = self._robot_stance()
         if self._walk_anchor is None:
             if _small(_relative(ref_now, ref_ahead), c):
@@ -473,10 +475,23 @@ class LiveTracker:
 Stance = tuple[float, float, float]  # (x m, y m, heading rad) on the floor
 
 
-def _stance(joints: np.ndarray) -> Stance:
-    """SMPL joints' (24, 3) stance: the ankles' midpoint and the feet's heading."""
-    mid = 0.5 * (joints[SMPL_LEFT_ANKLE, :2] + joints[SMPL_RIGHT_ANKLE, :2])
+def _stance(joints: np.ndarray, pelvis_xy: np.ndarray) -> Stance:
+    """SMPL joints' (24, 3, about their pelvis at pelvis_xy) stance: the ankles' midpoint and the feet's heading."""
+    mid = pelvis_xy + 0.5 * (joints[SMPL_LEFT_ANKLE, :2] + joints[SMPL_RIGHT_ANKLE, :2])
     return float(mid[0]), float(mid[1]), feet_heading_rad(joints)
+
+
+def _checked_about_pelvis(joints: np.ndarray, frame: int) -> tuple[np.ndarray, np.ndarray]:
+    """((24, 3) SMPL joints moved so their pelvis is over the origin, checked by
+    robot.retarget.check_joints (finite, within its 10 m, SMPL bone lengths; RetargetInputError
+    naming `frame` otherwise), and the pelvis's (2,) xy they were moved from). A long session's
+    plan walks far from the engine's origin (11.6 m after 140 s of prompts): only the body's
+    own shape is checked, not where it stands."""
+    joints = np.array(joints, np.float64)
+    pelvis_xy = joints[0, :2].copy() if joints.shape == (24, 3) and np.isfinite(joints[0, :2]).all() else np.zeros(2)
+    if joints.shape == (24, 3):
+        joints[:, :2] -= pelvis_xy
+    return check_joints(joints[None], frame)[0], pelvis_xy
 
 
 def _relative(a: Stance, b: Stance) -> Stance:

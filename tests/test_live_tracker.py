@@ -223,3 +223,16 @@ def test_a_walk_goes_at_most_its_length_and_the_robot_lags_at_most_its_lag(sim, 
     assert tracker._walk_anchor[1][0] - start_x == pytest.approx(0.8, abs=1e-3)  # the anchor slid: 0.8 m, not 3
     left, right = tracker._walk_goal(lambda t_s: far, 0.0)  # the reference stands there: 0.8 m still to go
     assert 0.5 * (left[0, 3] + right[0, 3]) - start_x == pytest.approx(0.4, abs=1e-3)
+
+
+
+def test_a_reference_far_from_the_origin_is_followed(sim, trackers):
+    """A long session's plan walks far from the engine's origin (11.6 m after 140 s of prompts):
+    the live reference is checked for its shape, not for where it stands, and followed."""
+    far = _pose(True) + np.array([40.0, -25.0, 0.0])
+    tracker = trackers(sim, config=LiveConfig(stepping=False))
+    tracker.reset(lambda t_s: far)
+    while tracker.clock_s < 1.5:
+        report = tracker.tick(lambda t_s: far)
+    assert not tracker.held_reason and tracker.reference_errors == 0 and report.fell is None
+    assert _wrist_z(tracker) > 1.2  # the raised arm is followed

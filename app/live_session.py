@@ -515,8 +515,8 @@ class LiveSession:
             self._next_frame_s = max(self._next_frame_s + 1.0 / FRAME_FPS, t - 0.1)
         if self.tracker.walking_reference and not self.walk_warned:
             self.walk_warned = True
-            self.say("the motion walks; the live loop keeps the feet planted (stepping runs in "
-                     "`egoprimo robot track` for now), so the robot follows it in place")
+            self.say("the motion walks; live stepping is off (LiveConfig.stepping), so the robot keeps its "
+                     "feet planted and follows it in place")
         recorder = self.recorder
         if recorder is not None and t >= self._next_record_s - 1e-9:
             recorder.motion(t, *self.engine.pose_at(t), self.engine.joints_at(t))

@@ -9,16 +9,24 @@ retargeted frames. `LiveTracker.tick(joints_at)` hands it to the one reference f
 (robot.follower.ReferenceFollower, as `robot track` does), which drives the whole-body
 QP controller (robot.control) at the control rate.
 
-Stand-in, labelled: the live loop keeps both feet planted. The joints, the torso and the
-CoM height follow the reference (waves, reaches, squats, bows), but a reference that walks
-or turns is not stepped yet (robot.stepping plans walks of known motions; planning one takes
-0.2-3 s and holds the interpreter lock, so the live loop must plan in another process first):
-the reference is moved and turned so that its feet stay, and point, where they were, and the
-robot follows its posture in place. `walking_reference` turns True once the reference's feet
-have moved `walk_warning_m` or turned `turn_warning_deg`, so the app can say so. The follower
-also holds the reference to what the controller can follow in place (LiveConfig): no joint
-faster than 4 rad/s, the CoM at most 0.2 m below standing (the legs bend only that deep), the
-torso leaned at most 40 degrees; `speed_limited_ticks` counts the slowed ticks.
+Standing, the feet stay planted: the joints, the torso and the CoM height follow the
+reference (waves, reaches, squats, bows), the reference moved and turned so that its feet
+stay, and point, where they were. The follower holds it to what the controller can follow
+in place (LiveConfig): no joint faster than 4 rad/s, the CoM at most 0.2 m below standing
+(the legs bend only that deep), the torso leaned at most 40 degrees; `speed_limited_ticks`
+counts the slowed ticks.
+
+Stepping (`LiveConfig.stepping`, on by default): when the reference's feet move
+`step_min_move_m` or turn `step_min_turn_deg` over the next `step_horizon_s`, the robot
+walks the way they go, from where it stands (re-anchored: it never chases where the
+reference is, and lags at most `max_lag_m` / `max_lag_turn_deg`), a walk of at most
+`walk_max_m` / `walk_max_turn_deg` at a time, from rest (`settle_s` standing still first
+when it is not), at its own pace. Walks are planned by placo in a process of its own
+(robot.footwork: planning takes 0.1-0.6 s and holds the interpreter lock); at a walk's end
+the next is asked for if the reference still walks, else the robot follows the posture
+again, planted where it stands. Not live yet: kicks in single support (free swings).
+Stepping off, `walking_reference` turns True once the reference's feet have moved
+`walk_warning_m` or turned `turn_warning_deg`, so the app can say the feet stay planted.
 
 The clock (`clock_s`) runs on across falls: a fall resets the simulation (whose own time
 restarts at 0), the controller and the retargeter, and `falls` counts it.

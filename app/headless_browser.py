@@ -26,6 +26,7 @@ import time
 from engine.errors import EgoPriMoError
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome")
+PROFILE_CLEANUP_TRIES = 10  # its temporary profile, removed when it is closed: 0.2 s apart
 
 
 # the input beside a <label> (viser's GUI rows: the label, then the input in the same row);
@@ -115,7 +116,12 @@ class HeadlessBrowser:
                 self._process.kill()
             self._process = None
         if self._profile is not None:
-            self._profile.cleanup()
+            for _ in range(PROFILE_CLEANUP_TRIES):  # Chromium's helper processes may still be writing into it
+                try:
+                    self._profile.cleanup()
+                    break
+                except OSError:
+                    time.sleep(0.2)
             self._profile = None
 
     # -- DevTools

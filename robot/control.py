@@ -108,6 +108,11 @@ class ControllerConfig:
     contact_moment_weight: float = 1e-3  # a planar contact's cost on its moments
     corner_force_weight: float = 1e-5  # a small cost on the corner forces spreads them (1e-4 fell in 4 s of walking
     # backward, 1e-6 to 1e-8 and 0 fell at 23 s of it; 1e-5 holds)
+    # a cost on the corners' sideways forces: without it the QP held the standing soles with steady sideways
+    # forces under which MuJoCo's soft friction let them creep apart (3.2 cm in 100 s; an idle live robot fell once
+    # its stance had widened, ~110 s); 1e-3: 0.4 mm in 100 s. (MuJoCo's noslip solver stopped the creep too, but the
+    # ladder's 1 s single-support kick then fell; with this weight it holds, and so does its 2 s kick)
+    corner_tangential_weight: float = 1e-3
     # centre of mass
     com_priority: str = "soft"
     com_xy_weight: float = 10.0
@@ -333,6 +338,7 @@ class SoleContact:
                 corner = solver.add_point_contact(task)
                 corner.unilateral, corner.mu, corner.weight_forces = (True, config.friction_coefficient,
                                                                       config.corner_force_weight)
+                corner.weight_tangentials = config.corner_tangential_weight
                 self._tasks.append(task)
                 self._corners.append(corner)
         self._active, self._priority = True, config.foot_priority

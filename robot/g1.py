@@ -75,10 +75,6 @@ FOOT_BODIES: tuple[str, str] = ("left_ankle_roll_link", "right_ankle_roll_link")
 FOOT_GEOMS: tuple[str, str] = ("left_foot", "right_foot")
 
 TIMESTEP_S = 0.002
-# MuJoCo's soft friction lets a sole under a steady sideways force creep (~0.3 mm/s standing: the feet
-# slid 3.2 cm apart in 100 s of standing, and a robot idle for ~110 s fell once its stance had widened);
-# the noslip solver makes friction hold as a real sole's does (0 mm in 100 s), for ~0.05 ms a physics step
-NOSLIP_ITERATIONS = 4
 ARMATURE_KG_M2 = 0.01  # reflected rotor inertia, every joint
 DAMPING_NM_S_PER_RAD = 0.05  # passive joint damping, every joint
 FOOT_BOX_HEIGHT_M = 0.02  # thickness of the sole box, up from the mesh's lowest point
@@ -289,7 +285,6 @@ def build_g1_spec(scene: Scene | None = None, head_camera_pitch_deg: float = 0.0
     world.modelname = "egoprimo_g1"
     world.option.timestep = TIMESTEP_S
     world.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    world.option.noslip_iterations = NOSLIP_ITERATIONS
     world.visual.quality.shadowsize = 0
     for light in world.lights:
         light.castshadow = False

@@ -205,8 +205,8 @@ def test_config_is_validated():
 
 def test_standing_feet_do_not_creep_on_the_floor():
     """MuJoCo's soft friction let standing soles creep apart (~0.3 mm/s: 3.2 cm in 100 s, and an idle
-    live robot fell once its stance had widened); with the noslip solver (robot.g1.NOSLIP_ITERATIONS)
-    they stay put."""
+    live robot fell once its stance had widened); with a cost on the corner contacts' sideways forces
+    (ControllerConfig.corner_tangential_weight) they stay put."""
     sim = SimulatedG1(realtime=False)
     controller = WholeBodyController()
     result = track(sim, stand_motion(sim, 15.0), controller, ramp_in_s=0.0)

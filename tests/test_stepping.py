@@ -225,10 +225,7 @@ def test_a_slow_free_swing_lifts_a_foot_20_cm_in_single_support():
 @pytest.mark.slow
 @pytest.mark.parametrize("forward_m,height_m,swing_s,sole_contact", [
     (0.25, 0.12, 1.0, "corners"),
-    pytest.param(0.25, 0.12, 2.0, "corners", marks=pytest.mark.xfail(
-        strict=True, reason="issue 7: the same kick over 2 s falls toward the swinging side as the foot comes back "
-                            "(the pelvis rolls 15 deg, the CoM leaves the standing sole); strict, so it shows when it "
-                            "starts holding")),
+    (0.25, 0.12, 2.0, "corners"),  # fell toward the swinging side until the corners' sideways forces had a cost
     pytest.param(0.25, 0.12, 1.0, "planar", marks=pytest.mark.xfail(
         strict=True, reason="placo's planar contact leaves the sole's yaw moment unbounded: the standing foot spins")),
 ])

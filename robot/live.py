@@ -56,6 +56,7 @@ from robot.footwork import FootworkPlanner, SampledWalk, StandStill
 from robot.reference import ReferenceFrame
 from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, check_joints, yaw_of
 from robot.sim import SimulatedG1
+from robot.stepping import StepConfig
 
 # what a bad reference raises on its way to the motors (robot.retarget, robot.control, robot.sim all
 # raise EgoPriMoError subclasses that are also ValueErrors; numpy's LinAlgError is a ValueError too)
@@ -64,6 +65,7 @@ REFERENCE_FAILURES = (EgoPriMoError, ValueError, FloatingPointError)
 log = logging.getLogger(__name__)
 
 REFERENCE_FPS = 30.0
+LIVE_REACH_TOLERANCE_M = 0.08  # a live walk may end this short of its goal: the next one starts from where it ends
 SOLVE_TIMES_KEPT = 2500  # the controller's QP solve times kept (10 s at 250 Hz)
 SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
 SMPL_LEFT_FOOT, SMPL_RIGHT_FOOT = 10, 11  # the balls of the feet: ankle -> foot is where a foot points
@@ -225,7 +227,8 @@ class LiveTracker:
         self.holds = 0
         self._source: OnlineReference | None = None
         self._last_target: FollowTarget | None = None  # what a hold keeps
-        self.planner = FootworkPlanner() if config.stepping else None  # walks planned in a process of their own
+        # walks planned in a process of their own
+        self.planner = FootworkPlanner(StepConfig(reach_tolerance_m=LIVE_REACH_TOLERANCE_M)) if config.stepping else None
         self._walk_ticket: int | None = None
         self._walk_anchor: tuple[Stance, Stance] | None = None  # (reference, robot) stances tied when a walk began
         self._next_look_s = 0.0

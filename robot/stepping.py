@@ -87,12 +87,15 @@ class StepConfig:
     # held, without them 44
     stance_tolerance_m: float = 0.05
     stance_tolerance_deg: float = 10.0
+    # placo's footsteps must end this close to a waypoint (else WalkPlanError); the live robot, which plans its next
+    # walk from where this one ends, takes 0.08 (its planner ended 3-5 cm short of 8 goals in 150 s of prompts)
+    reach_tolerance_m: float = 0.02
 
     def __post_init__(self):
         positive = ("single_support_s", "double_support_ratio", "start_end_double_support_ratio", "foot_height_m",
                     "max_step_forward_m", "max_step_backward_m", "max_step_side_m", "max_turn_rad",
                     "sole_length_m", "sole_width_m", "path_tolerance_m", "stance_tolerance_m",
-                    "stance_tolerance_deg")
+                    "stance_tolerance_deg", "reach_tolerance_m")
         bad = {n: getattr(self, n) for n in positive if not (math.isfinite(getattr(self, n)) and getattr(self, n) > 0)}
         if bad:
             raise ValueError(f"StepConfig: these must be positive finite numbers: {bad}")
@@ -313,7 +316,7 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
             right = next(f for f in reversed(footsteps) if f.side == "right").T_world_sole
             current = (left, right)
         off_m, off_rad = _pair_change(current, goal)
-        if off_m > 0.02 or off_rad > math.radians(3.0):
+        if off_m > config.reach_tolerance_m or off_rad > math.radians(3.0):
             mid = np.round(0.5 * (goal[0][:2, 3] + goal[1][:2, 3]), 2).tolist()
             raise WalkPlanError(f"placo's footstep planner did not reach the stance at {mid} m: its {len(new)} "
                                 f"footsteps end {off_m:.2f} m and {math.degrees(off_rad):.0f} deg from it")

@@ -59,6 +59,7 @@ HELP = {
 
 ORIGINS = ("terminal", "zenoh", "browser")  # where a line came from: the terminal, or the network
 _SAID_AS = {"terminal": "the terminal", "zenoh": "Zenoh", "browser": "the browser view"}
+PUSHED_FRAME_SPACING_S = 1e-3  # two pushed frames in one control tick are stamped this far apart
 NETWORK_MAX_STEPS = 16  # a re-plan at 16 steps takes ~0.6 s on a laptop CPU; at 100, 3.5-4 s
 _BARE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
@@ -180,6 +181,7 @@ class LiveSession:
         self.feeder = None if stream is None else SourceFeeder(stream, self.engine.ego, lambda: self.clock_s,
                                                                  self._source_frame, self.say)
         self.pushed_frames = 0  # frames that came in through push_ego_frame (--source zenoh)
+        self._last_pushed_frame_s = -math.inf
         self.pushed_poses = 0
         self.recorder = None
         self._stop = threading.Event()
@@ -424,9 +426,12 @@ class LiveSession:
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or min(image.shape[:2]) < 8:
             raise StreamError(f"an egocentric frame is (H, W, 3) uint8 RGB, at least 8 x 8, got {image.shape} "
                               f"{image.dtype}")
-        t = self.clock_s
+        # frames that arrive within one control tick (or while the loop is held up) are stamped just after the
+        # one before: the buffer takes frames in time order only, and stamping them is this session's job
+        t = max(self.clock_s, self._last_pushed_frame_s + PUSHED_FRAME_SPACING_S)
         image = square(image, self.config.camera_size_px)
         self.engine.ego.push_frame(t, image)
+        self._last_pushed_frame_s = t
         self.pushed_frames += 1
         self._source_frame(t, image, None)
         return t

@@ -260,6 +260,10 @@ def test_frames_and_head_poses_over_zenoh_are_the_egocentric_source(tmp_path):
         assert features.shape[1] == 1280 and (np.diff(times) > 0).all()
         assert session.latest_ego[1].shape == (128, 128, 3)  # centre-cropped and resized
         assert "20 frames and 20 head poses" in session.handle("/source").text
+        # two frames in one control tick (or while the loop is held up): both taken, stamped in order
+        frame = np.full((120, 160, 3), 90, np.uint8)
+        t1, t2 = session.push_ego_frame(frame), session.push_ego_frame(frame)
+        assert t2 > t1 and session.pushed_frames == 22
         assert session.handle("/mode mimic").ok  # a wearer's stream: mimic is allowed
 
 

@@ -189,8 +189,6 @@ class PlannedWalk:
 
     def __init__(self, plan, offset_s: float):
         self.plan, self.offset_s = plan, float(offset_s)
-        self.footsteps = int(getattr(plan, "n_steps", 0))
-        self.swings_done = 0
         self.done = False
 
     def targets(self, t_s: float, controller=None) -> StepTargets:

@@ -130,8 +130,6 @@ class FootworkPlanner:
                 "under `if __name__ == '__main__':` (the child re-imports the script)")
         self._next_ticket = 0
         self._waiting: int | None = None  # the ticket of the request in flight
-        self.planned = 0
-        self.failed = 0
 
     @property
     def busy(self) -> bool:
@@ -159,10 +157,6 @@ class FootworkPlanner:
             ticket, result = self._conn.recv()
             if ticket == self._waiting:
                 self._waiting = None
-                if isinstance(result, SampledWalk):
-                    self.planned += 1
-                else:
-                    self.failed += 1
                 return ticket, result
         return None
 

@@ -229,7 +229,6 @@ class LiveTracker:
         self._last_target: FollowTarget | None = None  # what a hold keeps
         # walks planned in a process of their own
         self.planner = FootworkPlanner(StepConfig(reach_tolerance_m=LIVE_REACH_TOLERANCE_M)) if config.stepping else None
-        self._walk_ticket: int | None = None
         self._walk_anchor: tuple[Stance, Stance] | None = None  # (reference, robot) stances tied when a walk began
         self._next_look_s = 0.0
         self.walks = 0  # walks stepped to their end
@@ -393,7 +392,8 @@ class LiveTracker:
         if walk is not None and not walk.done:
             return
         if walk is not None:  # a walk (or the settling before one) has just ended
-            self.walks += 0 if isinstance(walk.plan, StandStill) else 1
+            if not isinstance(walk.plan, StandStill):
+                self.walks += 1
             goal = self._walk_goal(joints_at, t)
             if goal is None:
                 self._replant(joints_at, t)
@@ -431,7 +431,7 @@ class LiveTracker:
 
     def _request_walk(self, goal: tuple[np.ndarray, np.ndarray]) -> None:
         soles = [flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES]
-        self._walk_ticket = self.planner.request(soles[0], soles[1], self.controller.robot.com_world(), goal)
+        self.planner.request(soles[0], soles[1], self.controller.robot.com_world(), goal)
 
     def _walk_goal(self, joints_at: Callable[[float], np.ndarray], t: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The stance to walk to next, or None when there is nothing to step.

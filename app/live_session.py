@@ -40,6 +40,7 @@ from engine.scene import Scene
 from engine.streaming import MODES, StreamConfig, StreamError, StreamingEngine
 from robot.live import LiveTracker
 from robot.sim import SimulatedG1
+from robot.stand_in import STAND_INS
 from robot.world import default_scene
 
 log = logging.getLogger(__name__)
@@ -392,8 +393,13 @@ class LiveSession:
                  f"t {self.clock_s:.1f} s", f"RTF {self.real_time_factor():.2f}",
                  f"re-plan {1e3 * s.last_replan_s:.0f} ms (median {1e3 * s.median_replan_s:.0f})",
                  f"plans {s.replans}", f"falls {self.tracker.falls}"]
-        if self.tracker.stepping:
-            parts.append(f"stepping (walk {self.tracker.walks + 1})")
+        tracker = self.tracker
+        if tracker.stepping:
+            parts.append(f"stepping (walk {tracker.walks + 1})")
+        if tracker.reference_lag_m >= 0.05:
+            parts.append(f"{tracker.reference_lag_m:.2f} m behind the reference")
+        if tracker.stand_in:
+            parts.append(f"stand-in: the robot {STAND_INS[tracker.stand_in]}")
         if s.errors:
             parts.append(f"errors {s.errors}")
         if self.recorder is not None:

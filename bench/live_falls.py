@@ -28,9 +28,10 @@ def main() -> None:
     parser.add_argument("--idle", action="store_true", help="no prompts: the idle prompt's forecasts only")
     parser.add_argument("--planted", action="store_true", help="the live robot's feet planted (no live stepping)")
     parser.add_argument("--walks", action="store_true", help="print each walk the robot steps (and its warnings)")
-    parser.add_argument("--prompts", choices=("bench", "all"), default="bench",
+    parser.add_argument("--prompts", default="bench",
                         help="bench: the live bench's seven (gestures, squat, bow, stand still); all: thirteen kinds, "
-                             "walks, turns, a side step and a kick among them")
+                             "walks, turns, a side step and a kick among them; or prompts of your own, separated by "
+                             "';' (say 'jump;run forward;lie down on the floor')")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
@@ -48,7 +49,11 @@ def main() -> None:
     from robot.live import LiveConfig, LiveTracker
     from robot.sim import SimulatedG1
 
-    prompts = PROMPTS if args.prompts == "bench" else ALL_PROMPTS
+    prompts = {"bench": PROMPTS, "all": ALL_PROMPTS}.get(args.prompts)
+    if prompts is None:
+        prompts = tuple(p.strip() for p in args.prompts.split(";") if p.strip())
+        if not prompts:
+            parser.error(f"--prompts: no prompt in {args.prompts!r}")
     checkpoint = load_checkpoint(shipped_checkpoint_dir())
     engine = StreamingEngine(InProcessModel(checkpoint, bf16=faster_precision(checkpoint).bf16), StreamConfig())
     engine.start(0.0)

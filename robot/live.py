@@ -53,9 +53,10 @@ from engine.errors import EgoPriMoError
 from robot.control import SOLE_FRAMES, FallEvent, WholeBodyController, flatten_sole
 from robot.follower import FollowConfig, FollowTarget, ReferenceFollower
 from robot.footwork import FootworkPlanner, SampledWalk, StandStill
-from robot.reference import ReferenceFrame
+from robot.reference import ReferenceFrame, blend_rotation
 from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, check_joints, yaw_of
 from robot.sim import SimulatedG1
+from robot.stand_in import STAND_INS, StandInRules
 from robot.stepping import StepConfig
 
 # what a bad reference raises on its way to the motors (robot.retarget, robot.control, robot.sim all
@@ -66,6 +67,7 @@ log = logging.getLogger(__name__)
 
 REFERENCE_FPS = 30.0
 LIVE_REACH_TOLERANCE_M = 0.08  # a live walk may end this short of its goal: the next one starts from where it ends
+LAG_EVERY_S = 0.1  # how often the robot's lag behind the reference is measured
 SOLVE_TIMES_KEPT = 2500  # the controller's QP solve times kept (10 s at 250 Hz)
 SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
 SMPL_LEFT_FOOT, SMPL_RIGHT_FOOT = 10, 11  # the balls of the feet: ankle -> foot is where a foot points
@@ -100,6 +102,8 @@ class LiveConfig:
     settle_speed_m_s: float = 0.1
     settle_s: float = 1.0
     step_look_every_s: float = 0.5  # how often the planted robot looks whether the reference walks
+    # the reference's frames the robot cannot do (a jump's flight, lying down, a run), which it stands in for
+    stand_in_rules: StandInRules = StandInRules()
 
 
 @dataclass
@@ -127,21 +131,33 @@ class OnlineReference:
     fps = REFERENCE_FPS
 
     def __init__(self, retargeter: Retargeter, joints_at: Callable[[float], np.ndarray], clock0_s: float,
-                 yaw_sim0_rad: float, config: LiveConfig):
+                 yaw_sim0_rad: float, config: LiveConfig, q_stand_rad: np.ndarray):
         self.retargeter = retargeter
         self.joints_at = joints_at  # the tracker renews it each tick
         self.clock0_s = float(clock0_s)
         self.config = config
         self.walking = False  # the feet have moved walk_warning_m or turned turn_warning_deg
+        self.stand_in = ""  # what the robot does not do of the reference now (robot.stand_in; "" : it follows all)
+        self._q_stand = np.asarray(q_stand_rad, float).copy()
         self._errors: list[str] = []
+        self._stand_ins: list[str] = []  # kinds replaced since the last pop_stand_ins, each time one began
+        self._stand_in_weight = 0.0  # 0: the retargeted reference .. 1: the stand pose
+        self._good: tuple[np.ndarray, float, np.ndarray] | None = None  # the last frame retargeted
+        self._pelvis_xy: dict[int, np.ndarray] = {}  # frame -> the reference pelvis's xy (m, engine world)
         self._feet0: tuple[np.ndarray, float] | None = None  # the reference's feet at the start: midpoint xy, heading
         k = _frame_at(self.clock0_s)
-        joints0 = self._planted(*_checked_about_pelvis(joints_at(k / REFERENCE_FPS), k))
-        retargeter.reset(joints0)
+        joints, pelvis_xy = _checked_about_pelvis(joints_at(k / REFERENCE_FPS), k)
+        kind = config.stand_in_rules.kind(joints)
+        if kind:  # the retargeter's start (and the CoM height the reference's squats are measured from) must stand
+            raise RetargetInputError(f"frame {k}: the reference is {kind} (the robot {STAND_INS[kind]}), not a "
+                                     "pose to start from", k)
+        self._pelvis_xy[k] = pelvis_xy
+        retargeter.reset(self._planted(joints, pelvis_xy))
         robot = retargeter.robot
         self._R_align = rot.rotation_about_z(yaw_sim0_rad - yaw_of(robot.get_T_world_frame("pelvis")[:3, :3]))
         self._com0_z = float(robot.com_world()[2])
-        self._frames = {k: self._read_retargeter()}  # frame -> (q (29,), CoM z m, R_world_torso)
+        self._good = self._read_retargeter()
+        self._frames = {k: self._good}  # frame -> (q (29,), CoM z m, R_world_torso)
 
     def steps(self) -> bool:
         return False
@@ -170,10 +186,42 @@ class OnlineReference:
         errors, self._errors = self._errors, []
         return errors
 
+    def pop_stand_ins(self) -> list[str]:
+        """The kinds of frame (robot.stand_in) the robot began to stand in for since the last call."""
+        kinds, self._stand_ins = self._stand_ins, []
+        return kinds
+
     def _retarget(self, k: int) -> None:
-        joints = self._planted(*_checked_about_pelvis(self.joints_at(k / REFERENCE_FPS), k))
-        self.retargeter.step(joints, (True, True))
-        self._frames[k] = self._read_retargeter()
+        """Frame k retargeted, or, when the robot cannot do it (robot.stand_in), the stand
+        pose faded in instead (the last frame retargeted turned upright on its heading)."""
+        joints, pelvis_xy = _checked_about_pelvis(self.joints_at(k / REFERENCE_FPS), k)
+        rules = self.config.stand_in_rules
+        self._pelvis_xy[k] = pelvis_xy
+        window = max(1, round(rules.speed_window_s * REFERENCE_FPS))
+        for old in [f for f in self._pelvis_xy if f < k - window]:
+            del self._pelvis_xy[old]
+        earliest = min(self._pelvis_xy)
+        speed = (float(np.linalg.norm(pelvis_xy - self._pelvis_xy[earliest])) * REFERENCE_FPS / (k - earliest)
+                 if k > earliest else 0.0)
+        kind = rules.kind(joints, speed)
+        fade = 1.0 / max(rules.fade_s * REFERENCE_FPS, 1.0)
+        if kind:
+            if kind != self.stand_in:
+                self._stand_ins.append(kind)
+            self._stand_in_weight = min(1.0, self._stand_in_weight + fade)
+        else:
+            self.retargeter.step(self._planted(joints, pelvis_xy), (True, True))
+            self._good = self._read_retargeter()
+            self._stand_in_weight = max(0.0, self._stand_in_weight - fade)
+        self.stand_in = kind or (self.stand_in if self._stand_in_weight > 0 else "")
+        w = self._stand_in_weight
+        q, com_z, R = self._good
+        if w > 0:
+            upright = rot.rotation_about_z(yaw_of(R))
+            q = (1 - w) * q + w * self._q_stand
+            com_z = (1 - w) * com_z + w * self._com0_z
+            R = blend_rotation(R, upright, w)
+        self._frames[k] = (q, com_z, R)
 
     def _planted(self, joints: np.ndarray, pelvis_xy: np.ndarray) -> np.ndarray:
         """(24, 3) the reference moved and turned about z so that its feet stay where, and
@@ -232,12 +280,23 @@ class LiveTracker:
         self._walk_anchor: tuple[Stance, Stance] | None = None  # (reference, robot) stances tied when a walk began
         self._next_look_s = 0.0
         self.walks = 0  # walks stepped to their end
+        # how far the robot stands from where the reference, re-anchored on the robot (see _walk_goal), stands
+        # now (m; 0 while no walk is under way), measured every LAG_EVERY_S
+        self.reference_lag_m = 0.0
+        self._next_lag_s = 0.0
+        self.stand_ins: dict[str, int] = {}  # kind (robot.stand_in) -> times the robot began to stand in for one
         self.walk_error = ""  # why the last walk could not be planned ("" if it could)
 
     @property
     def stepping(self) -> bool:
         """The robot is stepping along a planned walk."""
         return self.follower.stepping
+
+    @property
+    def stand_in(self) -> str:
+        """What of the reference the robot stands in for now (robot.stand_in: "jump", "lying
+        down", "run"; "" when it follows all of it)."""
+        return self._source.stand_in if self._source is not None and not self.held_reason else ""
 
     def close(self) -> None:
         """End the footwork planner's process (the tracker is not used after)."""
@@ -270,6 +329,7 @@ class LiveTracker:
         if self.planner is not None:
             self.planner.cancel()
         self._walk_anchor = None
+        self.reference_lag_m = 0.0
         self._next_look_s = self.clock_s + self.config.ramp_in_s  # stepping waits for the ramp-in
         try:
             self._take_up_reference(joints_at, q_stand)
@@ -302,7 +362,8 @@ class LiveTracker:
     def _take_up_reference(self, joints_at: Callable[[float], np.ndarray], q_from: np.ndarray) -> None:
         """The retargeter restarted at the reference's current frame, its heading put on the
         way the robot's feet point now (after a walk or a turn too), and the ramp-in from q_from."""
-        self._source = OnlineReference(self.retargeter, joints_at, self.clock_s, self._stance_heading(), self.config)
+        self._source = OnlineReference(self.retargeter, joints_at, self.clock_s, self._stance_heading(), self.config,
+                                       self.controller.stand_joint_pos_rad)
         self.follower.start(self._source, self.clock_s, q_from)
 
     def tick(self, joints_at: Callable[[float], np.ndarray]) -> TickReport:
@@ -344,10 +405,16 @@ class LiveTracker:
         t = self.clock_s
         if self.planner is not None:
             self._footwork(joints_at, t)
+            if t >= self._next_lag_s:
+                self._next_lag_s = t + LAG_EVERY_S
+                self.reference_lag_m = self._lag_m(joints_at, t)
         self._source.joints_at = joints_at
         tau = self.follower.tick(self.sim.observe(), t)
         errors = self._source.pop_errors()
         self.reference_errors += len(errors)
+        for kind in self._source.pop_stand_ins():
+            self.stand_ins[kind] = self.stand_ins.get(kind, 0) + 1
+            log.info("live: the reference goes %s at t=%.2f s: the robot %s", kind, t, STAND_INS[kind])
         self.walking_reference |= self._source.walking and self.planner is None  # stepping: it walks
         self._last_target = self.follower.last_target
         solve_times = self.controller.stats.solve_times_s
@@ -445,8 +512,10 @@ class LiveTracker:
         max_lag_m / max_lag_turn_deg behind (beyond, the anchor slides along); once the robot
         is there (within step_min_move_m / step_min_turn_deg) the anchor is let go."""
         c = self.config
-        ref_now, ref_ahead = (_stance(*_checked_about_pelvis(joints_at(time_s), 0))
-                              for time_s in (t, t + c.step_horizon_s))
+        now, ahead = (_checked_about_pelvis(joints_at(time_s), 0) for time_s in (t, t + c.step_horizon_s))
+        if c.stand_in_rules.kind(now[0]) or c.stand_in_rules.kind(ahead[0]):
+            return None  # a jump's flight or a body on the floor: its feet say nothing about where to walk
+        ref_now, ref_ahead = _stance(*now), _stance(*ahead)
         robot = self._robot_stance()
         if self._walk_anchor is None:
             if _small(_relative(ref_now, ref_ahead), c):
@@ -475,6 +544,16 @@ class LiveTracker:
             T[:2, 3] = np.array([x, y]) + R_goal[:2, :2] @ np.array([0.0, side_sign * spacing / 2])
             goal.append(T)
         return goal[0], goal[1]
+
+    def _lag_m(self, joints_at: Callable[[float], np.ndarray], t: float) -> float:
+        """The robot's stance's distance from the reference's now, seen through the walk's anchor (0 without one)."""
+        if self._walk_anchor is None:
+            return 0.0
+        ref0, robot0 = self._walk_anchor
+        now = _checked_about_pelvis(joints_at(t), 0)
+        target = _compose(robot0, _relative(ref0, _stance(*now)))
+        dx, dy, _ = _relative(self._robot_stance(), target)
+        return math.hypot(dx, dy)
 
     def _robot_stance(self) -> tuple[float, float, float]:
         """(x m, y m, heading rad) of the robot's soles as last measured: their midpoint, their mean heading."""

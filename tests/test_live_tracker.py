@@ -236,3 +236,62 @@ def test_a_reference_far_from_the_origin_is_followed(sim, trackers):
         report = tracker.tick(lambda t_s: far)
     assert not tracker.held_reason and tracker.reference_errors == 0 and report.fell is None
     assert _wrist_z(tracker) > 1.2  # the raised arm is followed
+
+
+def _lying() -> np.ndarray:
+    """(24, 3) the standing body laid on its back on the floor (pelvis 0.15 m up)."""
+    stand = _standing()
+    R_back = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # pitched 90 deg: up -> -x
+    return (stand - stand[0]) @ R_back.T + np.array([0.0, 0.0, 0.15])
+
+
+def test_stand_in_rules_name_what_the_robot_cannot_do():
+    from robot.stand_in import StandInRules
+
+    rules = StandInRules()
+    stand = _standing()
+    assert rules.kind(stand) == ""
+    assert rules.kind(stand + np.array([0.0, 0.0, 0.15])) == "jump"  # both feet up
+    one_foot = stand.copy()
+    one_foot[[7, 10], 2] += 0.3  # a kick: one foot up is not a jump
+    assert rules.kind(one_foot) == ""
+    assert rules.kind(_lying()) == "lying down"
+    half_down = _lying() + np.array([0.0, 0.0, 0.3])  # lying 0.45 m up: on the way down (or up)
+    assert rules.kind(half_down) == "lying down"
+    bow = _standing()
+    upper = [3, 6, 9] + list(range(12, 24))  # the spine, the head and the arms, bent 90 deg forward at the pelvis
+    bow[upper] = bow[0] + (bow[upper] - bow[0]) @ np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]).T
+    assert rules.kind(bow) == "", "a bow from the hips is not lying down"
+    assert rules.kind(stand, pelvis_speed_m_s=3.0) == "run" and rules.kind(stand, pelvis_speed_m_s=1.2) == ""
+
+
+@pytest.mark.parametrize("kind", ["jump", "lying down"])
+def test_a_reference_the_robot_cannot_do_gets_the_stand_pose_instead_and_no_fall(sim, trackers, kind):
+    """A jump's flight (the body 0.2 m up for 0.4 s) or lying on the floor (1 s to 4 s): the
+    robot stands instead, says so (stand_in, stand_ins), and takes the reference up again after."""
+    stand = _pose(True)  # the right arm up: followed before and after, dropped (the stand pose) during
+    away = stand + np.array([0.0, 0.0, 0.2]) if kind == "jump" else _lying()
+    end_s = 1.4 if kind == "jump" else 4.0
+    reference = lambda t_s: away if 1.0 <= t_s < end_s else stand  # noqa: E731
+    tracker = trackers(sim)
+    tracker.reset(reference)
+    seen, wrist_during = set(), []
+    while tracker.clock_s < end_s + 1.5:
+        assert tracker.tick(reference).fell is None
+        seen.add(tracker.stand_in)
+        if 1.0 + 0.5 < tracker.clock_s < end_s:
+            wrist_during.append(_wrist_z(tracker))
+    assert seen == {"", kind} and tracker.stand_ins == {kind: 1}
+    assert tracker.stand_in == "" and tracker.falls == 0 and tracker.reference_errors == 0
+    assert _wrist_z(tracker) > 1.2  # the raised arm is followed again
+    if kind == "lying down":  # ... and was let down while the robot stood in for the reference
+        assert min(wrist_during) < 1.0, min(wrist_during)
+
+
+def test_a_reference_on_the_floor_at_the_restart_is_held_and_says_why(sim, trackers):
+    tracker = trackers(sim)
+    tracker.reset(lambda t_s: _lying())
+    assert "lying down" in tracker.held_reason
+    for _ in range(100):
+        assert tracker.tick(lambda t_s: _lying()).fell is None
+    assert tracker.release(lambda t_s: _standing()) and not tracker.held_reason

@@ -35,10 +35,12 @@ import numpy as np
 
 from app.sources import SourceFeeder, open_source, parse_source
 from engine.errors import EgoPriMoError
+from engine import rotations as rot
 from engine.model_process import PlanningModel
+from engine.motion import FloorPose, body_root, floor_compose, floor_relative
 from engine.scene import Scene
 from engine.streaming import MODES, StreamConfig, StreamError, StreamingEngine
-from robot.live import LiveTracker
+from robot.live import LiveConfig, LiveTracker
 from robot.sim import SimulatedG1
 from robot.stand_in import STAND_INS
 from robot.world import default_scene
@@ -117,6 +119,10 @@ class SessionConfig:
     # the world the robot stands in (robot.world: `egoprimo run --scene`); its objects are simulated,
     # rendered by the head camera, drawn in the view, recorded on /scene and put back by /reset
     scene: Scene = field(default_factory=default_scene)
+    # the past the engine forecasts from is the motion the robot executed: the plan's posture at the robot's own
+    # pelvis place and heading (it walks and turns slower than the plan), so the plans go on from where it is
+    forecast_from_robot: bool = True
+    live: LiveConfig = LiveConfig()  # how the robot follows the plans (robot.live: limits, stepping, stand-ins)
 
 
 @dataclass(frozen=True)
@@ -176,7 +182,7 @@ class LiveSession:
         os.environ.setdefault("LP_NUM_THREADS", "1")
         limit_malloc_arenas()
         self.sim = SimulatedG1(config.scene, realtime=config.realtime and not config.lockstep)
-        self.tracker = LiveTracker(self.sim)
+        self.tracker = LiveTracker(self.sim, config=config.live)
         self.engine = StreamingEngine(model, config.stream, mode=mode)  # owns the model from here
         self.engine.error_listeners.append(lambda message: self.say(f"engine: {message}"))
         self.feeder = None if stream is None else SourceFeeder(stream, self.engine.ego, lambda: self.clock_s,
@@ -199,6 +205,7 @@ class LiveSession:
         self.ticks = 0
         self.walk_warned = False
         self._holds_reported = 0  # the tracker's holds the user has heard of
+        self._root_tie: tuple[FloorPose, FloorPose] | None = None  # (the plan's body, the robot) at the last tie
 
     # -- life cycle
     def start(self, threaded: bool = True) -> None:
@@ -206,6 +213,7 @@ class LiveSession:
         stepping to the caller (`step_until`: tests and benches that drive the clock)."""
         self.engine.start(0.0)
         self.tracker.reset(self.engine.joints_at)
+        self._tie_root(self.clock_s)
         if self.feeder is not None:
             self.feeder.start()
         if threaded:
@@ -477,6 +485,30 @@ class LiveSession:
         if recorder is not None:
             recorder.ego_frame(t_s, image, pose7)
 
+    # -- the robot's place in the engine's world
+    def _robot_root(self) -> FloorPose:
+        """(x m, y m, heading rad) of the robot's pelvis in the simulator's world."""
+        state = self.sim.observe()
+        R = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(state.base_quat_wxyz, np.float64)))
+        return float(state.base_pos_m[0]), float(state.base_pos_m[1]), float(math.atan2(R[1, 0], R[0, 0]))
+
+    def _tie_root(self, t_s: float) -> None:
+        """Tie the engine's world to the simulator's where the plan's body and the robot stand now."""
+        self._root_tie = (body_root(*self.engine.pose_at(t_s)), self._robot_root())
+
+    def robot_in_engine_world(self) -> FloorPose | None:
+        """Where the robot's pelvis is (x m, y m, heading rad) in the engine's world, through the
+        tie made at the start, at each reset and after each fall (None before the start)."""
+        if self._root_tie is None:
+            return None
+        body0, robot0 = self._root_tie
+        return floor_compose(body0, floor_relative(robot0, self._robot_root()))
+
+    def _executed_root(self) -> FloorPose | None:
+        """The robot's place for the engine's executed past; None when the session forecasts
+        from the plans (forecast_from_robot off)."""
+        return self.robot_in_engine_world() if self.config.forecast_from_robot else None
+
     # -- the control loop
     def _control_loop(self) -> None:
         try:
@@ -494,13 +526,14 @@ class LiveSession:
             self._reset_requested.clear()
             self.engine.reset(self.clock_s)
             self.tracker.reset(self.engine.joints_at)
+            self._tie_root(self.clock_s)
             self._next_camera_s = self.clock_s
             self.say("reset: standing, idle prompt")
         if self._release_requested.is_set():
             self._release_requested.clear()
             self.tracker.release(self.engine.joints_at)
         t = self.clock_s
-        self.engine.advance(t)
+        self.engine.advance(t, body_root=self._executed_root())
         if self.config.lockstep:
             self.engine.wait_idle()
         if self.source_spec.kind == "sim" and t >= self._next_camera_s - 1e-9:
@@ -521,6 +554,7 @@ class LiveSession:
         if report.fell is not None:
             self.say(f"fall at t={report.fell.time_s:.1f} s ({report.fell.reason}); the robot restarts standing")
             self.tracker.reset(self.engine.joints_at)
+            self._tie_root(self.clock_s)  # the robot starts again where the simulation puts it, the plan goes on
         if t >= self._next_frame_s - 1e-9 or report.fell is not None:
             self.latest_frame = self._frame(t, fallen=report.fell is not None)
             self._next_frame_s = max(self._next_frame_s + 1.0 / FRAME_FPS, t - 0.1)

@@ -1,10 +1,11 @@
 """Does the live robot go where the prompt says? "walk forward", "turn left", "turn right"
-through the streaming engine (the shipped model, in this process) and the live tracker
-with live stepping, without the wall clock (each re-plan is waited for), as bench/live_falls.py
-runs them. For each prompt, held for --prompt-s: the reference's travel and yaw change (the
-SMPL plan's pelvis, as executed) over that time, and the robot's pelvis travel and yaw
-change by then and --after-s later (it walks at its own pace), with the walks it stepped
-and its falls. Yaw changes are unwrapped (the model's "turn left" can turn past 180 degrees).
+in the app's own live session (app.live_session: the shipped model in this process, the
+head camera, the live tracker with stepping; lockstep: each re-plan is waited for, no wall
+clock) in the empty room. For each prompt, held for --prompt-s: the reference's travel and
+yaw change over that time (what the active plans moved, step by step: each forecast starts
+from the robot's executed path), and the robot's pelvis travel and yaw change by then and
+--after-s later (it walks at its own pace), with the walks it stepped and its falls. Yaw
+changes are unwrapped (the model's "turn left" can turn past 180 degrees).
 
     python bench/live_walk.py                     # ~3 min on 2 cores
     python bench/live_walk.py --prompts "walk forward" --prompt-s 6 --after-s 10
@@ -30,85 +31,67 @@ def _wrap_deg(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
 
 
-def run_prompt(prompt: str, prompt_s: float, after_s: float, seed: int) -> dict:
-    """One fresh session: 2 s standing, `prompt` for prompt_s, "stand still" for after_s."""
+def run_prompt(prompt: str, prompt_s: float, after_s: float, seed: int, forecast_from_robot: bool = True) -> dict:
+    """One fresh live session (the app's own, lockstep, the empty room): 2 s standing, `prompt`
+    for prompt_s, "stand still" for after_s."""
     import torch
 
     torch.set_num_threads(1)
+    from app.live_session import LiveSession, SessionConfig
     from engine import rotations as rot
     from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
     from engine.model_process import InProcessModel, faster_precision
-    from engine.streaming import StreamConfig, StreamingEngine
-    from robot.live import LiveTracker, feet_heading_rad
-    from robot.sim import SimulatedG1
+    from engine.scene import Scene
+    from engine.streaming import StreamConfig
+    from robot.live import feet_heading_rad
 
     checkpoint = load_checkpoint(shipped_checkpoint_dir())
-    engine = StreamingEngine(InProcessModel(checkpoint, bf16=faster_precision(checkpoint).bf16),
-                             StreamConfig(seed=seed))
-    engine.start(0.0)
-    sim = SimulatedG1(realtime=False)
-    tracker = LiveTracker(sim)
-    tracker.reset(engine.joints_at)
-    start_s, end_s = 2.0, 2.0 + prompt_s
-    marks: dict[str, tuple] = {}
-    prompted = stilled = False
-    headings, unwrapped, at_start, at_end = [], [], 0, 0  # per tick: (reference, robot) yaw deg, and unwrapped
+    session = LiveSession(InProcessModel(checkpoint, bf16=faster_precision(checkpoint).bf16),
+                          SessionConfig(lockstep=True, realtime=False, stream=StreamConfig(seed=seed), scene=Scene(),
+                                        forecast_from_robot=forecast_from_robot))
+    session.start(threaded=False)
+    sim, tracker = session.sim, session.tracker
+    start_s, end_s, dt = 2.0, 2.0 + prompt_s, 1.0 / 30.0
 
-    def mark(name: str) -> None:  # the reference's pelvis and the way its feet point; the robot's pelvis
-        joints = engine.joints_at(tracker.clock_s)
+    def robot_pose() -> tuple[np.ndarray, float]:
         state = sim.observe()
-        marks[name] = (np.asarray(joints[0], float).copy(), math.degrees(feet_heading_rad(joints)),
-                       np.asarray(state.base_pos_m, float).copy(),
-                       _yaw_deg(np.asarray(rot.quat_wxyz_to_matrix(state.base_quat_wxyz))))
+        return (np.asarray(state.base_pos_m[:2], float).copy(),
+                _yaw_deg(np.asarray(rot.quat_wxyz_to_matrix(state.base_quat_wxyz))))
 
+    # the reference's own travel: each step of the plan that is active (a forecast from the robot's executed path
+    # puts each new plan where the robot is, so the pelvis as followed is not the reference's travel)
+    reference_moved, reference_turned = np.zeros(2), 0.0
+    robot_turned, marks = 0.0, {}
+    t = 0.0
     try:
-        while tracker.clock_s < end_s + after_s:
-            t = tracker.clock_s
-            before = engine.status().replans
-            engine.advance(t)
-            if not prompted and t >= start_s:
-                mark("start")
-                at_start = len(unwrapped)
-                engine.prompt(prompt)
-                prompted = True
-                engine.advance(t)
-                engine.wait_for_plan(before, 30)
-            elif prompted and not stilled and t >= end_s:
-                mark("end")
-                engine.prompt("stand still")
-                stilled = True
-                engine.advance(t)
-                engine.wait_for_plan(before, 30)
-            elif engine.replan_due:
-                engine.wait_for_plan(before, 30)
-            report = tracker.tick(engine.joints_at)
-            if report.fell is not None:
-                tracker.reset(engine.joints_at)
-            headings.append((math.degrees(feet_heading_rad(engine.joints_at(tracker.clock_s))),
-                             _yaw_deg(np.asarray(rot.quat_wxyz_to_matrix(sim.observe().base_quat_wxyz)))))
-            unwrapped.append(unwrapped[-1] + np.array([_wrap_deg(a - b) for a, b in zip(headings[-1], headings[-2])])
-                             if len(headings) > 1 else np.zeros(2))
-            if not stilled:
-                at_end = len(unwrapped) - 1
-        mark("after")
+        while t < end_s + after_s:
+            t += dt
+            _, yaw_before = robot_pose()
+            session.step_until(t)
+            if "start" not in marks and t >= start_s:
+                marks["start"] = (robot_pose()[0], robot_turned)
+                session.handle(prompt)
+            elif "end" not in marks and t >= end_s:
+                marks["end"] = (robot_pose()[0], robot_turned, reference_moved.copy(), reference_turned)
+                session.handle("stand still")
+            position, yaw = robot_pose()
+            robot_turned += _wrap_deg(yaw - yaw_before)
+            if "start" in marks and "end" not in marks:
+                plan = session.engine.plan
+                now, before = plan.joints_at(session.clock_s), plan.joints_at(session.clock_s - dt)
+                reference_moved += (now[0] - before[0])[:2]
+                reference_turned += _wrap_deg(math.degrees(feet_heading_rad(now) - feet_heading_rad(before)))
+        marks["after"] = (robot_pose()[0], robot_turned)
     finally:
-        engine.close()
-        tracker.close()
-        sim.close()
-    ref0, ref_yaw0, rob0, rob_yaw0 = marks["start"]
-    ref1, ref_yaw1, rob1, rob_yaw1 = marks["end"]
-    _, _, rob2, rob_yaw2 = marks["after"]
-    ref_heading = math.radians(ref_yaw0)
-    forward = lambda d, yaw: float(d[0] * math.cos(yaw) + d[1] * math.sin(yaw))  # noqa: E731
-    return {"prompt": prompt, "seed": seed,
-            "reference_travel_m": round(float(np.linalg.norm((ref1 - ref0)[:2])), 3),
-            "reference_forward_m": round(forward(ref1 - ref0, ref_heading), 3),
-            "reference_yaw_deg": round(float(unwrapped[at_end][0] - unwrapped[at_start][0]), 1),
-            "robot_travel_m": round(float(np.linalg.norm((rob1 - rob0)[:2])), 3),
-            "robot_travel_after_m": round(float(np.linalg.norm((rob2 - rob0)[:2])), 3),
-            "robot_forward_after_m": round(forward(rob2 - rob0, math.radians(rob_yaw0)), 3),
-            "robot_yaw_deg": round(float(unwrapped[at_end][1] - unwrapped[at_start][1]), 1),
-            "robot_yaw_after_deg": round(float(unwrapped[-1][1] - unwrapped[at_start][1]), 1),
+        session.close()
+    (rob0, turned0), (rob1, turned1, ref_moved, ref_turned, ), (rob2, turned2) = (
+        marks["start"], marks["end"], marks["after"])
+    return {"prompt": prompt, "seed": seed, "forecast_from_robot": forecast_from_robot,
+            "reference_travel_m": round(float(np.linalg.norm(ref_moved)), 3),
+            "reference_yaw_deg": round(ref_turned, 1),
+            "robot_travel_m": round(float(np.linalg.norm(rob1 - rob0)), 3),
+            "robot_travel_after_m": round(float(np.linalg.norm(rob2 - rob0)), 3),
+            "robot_yaw_deg": round(turned1 - turned0, 1), "robot_yaw_after_deg": round(turned2 - turned0, 1),
             "walks": tracker.walks, "falls": tracker.falls}
 
 
@@ -119,12 +102,15 @@ def main() -> None:
     parser.add_argument("--after-s", type=float, default=10.0, help="then 'stand still' this long")
     parser.add_argument("--seed", type=int, default=0, help="the engine's sampling seed")
     parser.add_argument("--out", type=Path, help="write the rows as JSON here")
+    parser.add_argument("--planned-past", action="store_true",
+                        help="the engine forecasts from the plans it gave, not from the robot's executed path "
+                             "(SessionConfig.forecast_from_robot off: the way it was)")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     logging.disable(logging.WARNING)
     rows = []
     for prompt in args.prompts:
-        rows.append(run_prompt(prompt, args.prompt_s, args.after_s, args.seed))
+        rows.append(run_prompt(prompt, args.prompt_s, args.after_s, args.seed, not args.planned_past))
         print(json.dumps(rows[-1]), flush=True)
     if args.out is not None:
         args.out.write_text(json.dumps(rows, indent=1))

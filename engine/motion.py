@@ -19,6 +19,7 @@ float32 rounding: features -> (pose_aa, trans) -> joints reproduces the joints.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,6 +62,43 @@ def horizontal_heading(forward_w: np.ndarray, up_w: np.ndarray) -> np.ndarray:
     heading = forward_w[:2] if np.linalg.norm(forward_w[:2]) >= 0.2 else up_w[:2]
     norm = np.linalg.norm(heading)
     return heading / norm if norm > 1e-9 else np.array([1.0, 0.0])
+
+
+FloorPose = tuple[float, float, float]  # (x m, y m, heading rad about z) on the floor
+
+
+def body_root(pose_aa: np.ndarray, trans: np.ndarray) -> FloorPose:
+    """Where one SMPL frame (pose_aa (24, 3) rad, trans (3,) m) stands on the floor: its
+    pelvis's xy and the way its pelvis faces."""
+    R = np.asarray(rot.axis_angle_to_matrix(np.asarray(pose_aa[0], np.float64)), np.float64)
+    heading = horizontal_heading(forward_w=R[:, 2], up_w=R[:, 1])  # SMPL body: z forward, y up
+    pelvis = np.asarray(trans, np.float64) + sk.REST_JOINTS_M[0]
+    return float(pelvis[0]), float(pelvis[1]), float(math.atan2(heading[1], heading[0]))
+
+
+def moved_to_root(pose_aa: np.ndarray, trans: np.ndarray, root: FloorPose) -> tuple[np.ndarray, np.ndarray]:
+    """The SMPL frame moved on the floor and turned about its pelvis so that its body_root
+    is `root`: its height and its posture are kept. Returns (pose_aa (24, 3), trans (3,)), copies."""
+    x, y, yaw = body_root(pose_aa, trans)
+    pose = np.array(pose_aa, copy=True)
+    R = np.asarray(rot.axis_angle_to_matrix(np.asarray(pose[0], np.float64)), np.float64)
+    pose[0] = np.asarray(rot.matrix_to_axis_angle(rot.rotation_about_z(root[2] - yaw) @ R), np.float64)
+    moved = np.array(trans, copy=True)
+    moved[:2] += np.array([root[0] - x, root[1] - y], moved.dtype)
+    return pose, moved
+
+
+def floor_relative(a: FloorPose, b: FloorPose) -> FloorPose:
+    """b seen from a (a^-1 b on the floor; the heading change wrapped to [-pi, pi))."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return c * dx + s * dy, -s * dx + c * dy, (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi
+
+
+def floor_compose(a: FloorPose, d: FloorPose) -> FloorPose:
+    """d, given in a's frame, in a's parent frame (a d on the floor)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1], a[2] + d[2]
 
 
 def canonical_frame(

@@ -58,6 +58,7 @@ from engine.data.clip import Clip
 from engine.errors import EgoPriMoError
 from engine.generate import INTERACTIVE_SAMPLER, GenerateError, GenerationCancelled, SamplerSetting
 from engine.model_process import PlanningModel
+from engine.motion import FloorPose, moved_to_root
 from engine.tasks import MOTION_FPS, forecast_frames
 
 log = logging.getLogger(__name__)
@@ -412,8 +413,14 @@ class StreamingEngine:
         self.model.close()
 
     # -- the control loop's side
-    def advance(self, t_s: float) -> None:
-        """The clock moved to t_s: record the executed frames, wake the planner when due."""
+    def advance(self, t_s: float, body_root: FloorPose | None = None) -> None:
+        """The clock moved to t_s: record the executed frames, wake the planner when due.
+
+        body_root: where the body that follows the plans really is now, (x m, y m, heading
+        rad) of its pelvis in the engine's world (engine.motion.body_root), when it is not
+        where the plan put it (the live robot walks at its own pace, and turns at its own):
+        the frames recorded now are the plan's posture at that place and heading, so the
+        forecasts and the prompts' answers go on from where the body is. None: the plan's."""
         with self._lock:
             self._now_s = max(self._now_s, float(t_s))
             plan = self._active
@@ -423,7 +430,10 @@ class StreamingEngine:
             k_last = self._executed[-1][0] if self._executed else k_now - 1
             for k in range(max(k_last + 1, k_now - self._executed.maxlen), k_now + 1):
                 i = plan.frame_index(k / MOTION_FPS)
-                self._executed.append((k, plan.pose_aa[i], plan.trans[i]))
+                pose, trans = plan.pose_aa[i], plan.trans[i]
+                if body_root is not None:
+                    pose, trans = moved_to_root(pose, trans, body_root)
+                self._executed.append((k, pose, trans))
             if not self._holding and self._now_s >= self._next_replan_s:
                 self._wake.notify_all()
             superseded = (self._in_flight_answers_prompt and self._answer_cancellable

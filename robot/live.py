@@ -24,7 +24,13 @@ reference is, and lags at most `max_lag_m` / `max_lag_turn_deg`), a walk of at m
 when it is not), at its own pace. Walks are planned by placo in a process of its own
 (robot.footwork: planning takes 0.1-0.6 s and holds the interpreter lock); at a walk's end
 the next is asked for if the reference still walks, else the robot follows the posture
-again, planted where it stands. Not live yet: kicks in single support (free swings).
+again, planted where it stands. `reference_lag_m` is how far the robot stands from where
+the re-anchored reference stands now. Not live yet: kicks in single support (free swings).
+
+Frames the robot cannot do (robot.stand_in: a jump's flight, lying down, a run) are not
+retargeted: the stand pose fades in instead (`stand_in` says what is replaced now,
+`stand_ins` counts them), and the reference is taken up again after; no walk is planned
+from a jump's or a body on the floor's feet.
 Stepping off, `walking_reference` turns True once the reference's feet have moved
 `walk_warning_m` or turned `turn_warning_deg`, so the app can say the feet stay planted.
 
@@ -50,6 +56,7 @@ import numpy as np
 
 from engine import rotations as rot
 from engine.errors import EgoPriMoError
+from engine.motion import FloorPose, floor_compose, floor_relative
 from robot.control import SOLE_FRAMES, FallEvent, WholeBodyController, flatten_sole
 from robot.follower import FollowConfig, FollowTarget, ReferenceFollower
 from robot.footwork import FootworkPlanner, SampledWalk, StandStill
@@ -66,7 +73,11 @@ REFERENCE_FAILURES = (EgoPriMoError, ValueError, FloatingPointError)
 log = logging.getLogger(__name__)
 
 REFERENCE_FPS = 30.0
-LIVE_REACH_TOLERANCE_M = 0.08  # a live walk may end this short of its goal: the next one starts from where it ends
+# the live robot's steps: StepConfig's (0.1 m, 0.15 rad). walk_motion tracked offline held longer ones (0.17 m forward,
+# 0.35 rad turns), but live, among 13 kinds of prompt over 150 s (bench/live_falls.py --prompts all), 0.15 m / 0.25 rad
+# steps fell 4 times and 0.12 m / 0.2 rad 3 times, these once, all while stepping. A live walk may end 8 cm short of
+# its goal: the next one starts from where it ends
+LIVE_STEPS = StepConfig(reach_tolerance_m=0.08)
 LAG_EVERY_S = 0.1  # how often the robot's lag behind the reference is measured
 SOLVE_TIMES_KEPT = 2500  # the controller's QP solve times kept (10 s at 250 Hz)
 SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
@@ -90,12 +101,13 @@ class LiveConfig:
     # shuffles them 0.1-0.2 m and 3-7 deg over 2 s; a walk moves them 1-3 m, a turn 40-90 deg)
     step_min_move_m: float = 0.3
     step_min_turn_deg: float = 20.0  # ... this over the horizon: no walk
-    walk_max_m: float = 0.4
-    walk_max_turn_deg: float = 30.0
-    # the robot lags the reference's way by at most this much: the rest is let go (a 0.5 m/s walk ahead of a
-    # 0.1 m/s robot would otherwise keep it walking for half a minute after the prompt stopped)
-    max_lag_m: float = 0.8
-    max_lag_turn_deg: float = 60.0
+    walk_max_m: float = 0.8
+    walk_max_turn_deg: float = 45.0
+    # the robot lags the reference's way by at most this much: the rest is let go (a 0.45 m/s walk ahead of a
+    # 0.2 m/s robot would otherwise keep it walking for half a minute after the prompt stopped)
+    max_lag_m: float = 1.2
+    max_lag_turn_deg: float = 90.0
+    step_config: StepConfig = LIVE_STEPS
     # a walk starts from rest: a robot further than settle_tolerance_rad from the stand pose (any joint) or whose
     # pelvis moves faster than settle_speed_m_s first stands still for settle_s, legs and arms to the stand pose
     settle_tolerance_rad: float = 0.3
@@ -269,6 +281,7 @@ class LiveTracker:
         self.clock_offset_s = 0.0
         self.falls = 0
         self.fall_events: list[FallEvent] = []
+        self.fall_doings: list[str] = []  # per fall: what the robot was doing ("standing", "stepping", "held")
         self.reference_errors = 0
         self.walking_reference = False
         self.held_reason = ""  # why the robot holds its pose instead of following ("" while it follows)
@@ -276,7 +289,7 @@ class LiveTracker:
         self._source: OnlineReference | None = None
         self._last_target: FollowTarget | None = None  # what a hold keeps
         # walks planned in a process of their own
-        self.planner = FootworkPlanner(StepConfig(reach_tolerance_m=LIVE_REACH_TOLERANCE_M)) if config.stepping else None
+        self.planner = FootworkPlanner(config.step_config) if config.stepping else None
         self._walk_anchor: tuple[Stance, Stance] | None = None  # (reference, robot) stances tied when a walk began
         self._next_look_s = 0.0
         self.walks = 0  # walks stepped to their end
@@ -397,6 +410,7 @@ class LiveTracker:
         event = self.controller.fall
         self.falls += 1
         self.fall_events.append(event)
+        self.fall_doings.append("held" if self.held_reason else "stepping" if self.stepping else "standing")
         log.warning("live: %s; resetting the simulation", self.controller.last_message)
         report.fell = event
         return report
@@ -512,28 +526,34 @@ class LiveTracker:
         max_lag_m / max_lag_turn_deg behind (beyond, the anchor slides along); once the robot
         is there (within step_min_move_m / step_min_turn_deg) the anchor is let go."""
         c = self.config
-        now, ahead = (_checked_about_pelvis(joints_at(time_s), 0) for time_s in (t, t + c.step_horizon_s))
+        try:
+            now, ahead = (_checked_about_pelvis(joints_at(time_s), _frame_at(time_s))
+                          for time_s in (t, t + c.step_horizon_s))
+        except RetargetInputError as error:  # the follower replaces such frames; no walk is planned from them
+            self.walk_error = f"no walk from a refused reference: {error}"
+            log.warning("live: %s", self.walk_error)
+            return None
         if c.stand_in_rules.kind(now[0]) or c.stand_in_rules.kind(ahead[0]):
             return None  # a jump's flight or a body on the floor: its feet say nothing about where to walk
         ref_now, ref_ahead = _stance(*now), _stance(*ahead)
         robot = self._robot_stance()
         if self._walk_anchor is None:
-            if _small(_relative(ref_now, ref_ahead), c):
+            if _small(floor_relative(ref_now, ref_ahead), c):
                 return None
             self._walk_anchor = (ref_now, robot)
         ref0, robot0 = self._walk_anchor
-        target = _compose(robot0, _relative(ref0, ref_ahead))
-        dx, dy, dyaw = _relative(robot, target)
+        target = floor_compose(robot0, floor_relative(ref0, ref_ahead))
+        dx, dy, dyaw = floor_relative(robot, target)
         if _small((dx, dy, dyaw), c):
             self._walk_anchor = None
             return None
         lag = max(math.hypot(dx, dy) / c.max_lag_m, abs(dyaw) / math.radians(c.max_lag_turn_deg))
         if lag > 1.0:  # too far behind: the robot is not to catch up, only to go on; the anchor slides
             dx, dy, dyaw = dx / lag, dy / lag, dyaw / lag
-            self._walk_anchor = (ref_ahead, _compose(robot, (dx, dy, dyaw)))
+            self._walk_anchor = (ref_ahead, floor_compose(robot, (dx, dy, dyaw)))
         scale = min(1.0, c.walk_max_m / max(math.hypot(dx, dy), 1e-9))
         limit = math.radians(c.walk_max_turn_deg)
-        x, y, yaw = _compose(robot, (dx * scale, dy * scale, float(np.clip(dyaw, -limit, limit))))
+        x, y, yaw = floor_compose(robot, (dx * scale, dy * scale, float(np.clip(dyaw, -limit, limit))))
         left, right = (flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
         spacing = float(np.linalg.norm(left[:2, 3] - right[:2, 3]))
         R_goal = rot.rotation_about_z(yaw)
@@ -550,9 +570,12 @@ class LiveTracker:
         if self._walk_anchor is None:
             return 0.0
         ref0, robot0 = self._walk_anchor
-        now = _checked_about_pelvis(joints_at(t), 0)
-        target = _compose(robot0, _relative(ref0, _stance(*now)))
-        dx, dy, _ = _relative(self._robot_stance(), target)
+        try:
+            now = _checked_about_pelvis(joints_at(t), _frame_at(t))
+        except RetargetInputError:
+            return self.reference_lag_m
+        target = floor_compose(robot0, floor_relative(ref0, _stance(*now)))
+        dx, dy, _ = floor_relative(self._robot_stance(), target)
         return math.hypot(dx, dy)
 
     def _robot_stance(self) -> tuple[float, float, float]:
@@ -562,7 +585,7 @@ class LiveTracker:
         return float(mid[0]), float(mid[1]), self._stance_heading()
 
 
-Stance = tuple[float, float, float]  # (x m, y m, heading rad) on the floor
+Stance = FloorPose  # (x m, y m, heading rad) on the floor
 
 
 def _stance(joints: np.ndarray, pelvis_xy: np.ndarray) -> Stance:
@@ -582,19 +605,6 @@ def _checked_about_pelvis(joints: np.ndarray, frame: int) -> tuple[np.ndarray, n
     if joints.shape == (24, 3):
         joints[:, :2] -= pelvis_xy
     return check_joints(joints[None], frame)[0], pelvis_xy
-
-
-def _relative(a: Stance, b: Stance) -> Stance:
-    """b seen from a (a^-1 b on the floor)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return c * dx + s * dy, -s * dx + c * dy, (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi
-
-
-def _compose(a: Stance, d: Stance) -> Stance:
-    """d, given in a's frame, in the world (a d on the floor)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return a[0] + c * d[0] - s * d[1], a[1] + s * d[0] + c * d[1], a[2] + d[2]
 
 
 def _small(d: Stance, config: LiveConfig) -> bool:

@@ -40,8 +40,11 @@ class StandInRules:
     max_low_trunk_lean_deg: float = 60.0
     low_pelvis_m: float = 0.6
     min_feet_lift_m: float = 0.07  # both feet at least this far above where they stand: in the air
-    max_pelvis_speed_m_s: float = 2.0  # faster over the floor (over speed_window_s): a run
-    speed_window_s: float = 0.2
+    # faster over the floor, on average over speed_window_s: a run. A second, not less: where a forecast from the
+    # robot's path takes over, the streamed reference's pelvis slides back to the robot over the 0.25 s blend
+    # (0.7 m in 0.25 s 2 s after "walk forward", 12 false runs in 150 s of prompts with a 0.2 s window)
+    max_pelvis_speed_m_s: float = 2.0
+    speed_window_s: float = 1.0
     fade_s: float = 0.3  # the stand-in fades in (and out) over this long
 
     def kind(self, joints: np.ndarray, pelvis_speed_m_s: float = 0.0) -> str:

@@ -314,3 +314,30 @@ def test_a_video_source_feeds_the_engine_and_mimic_follows_it(tmp_path):
         assert any("reached its end; looping" in line for line in printed)
     finally:
         session.close()
+
+
+def test_the_plans_go_on_from_where_the_robot_walked_not_where_the_plan_did():
+    """"walk forward" for 5 s: the plan walks ~0.45 m/s, the robot at its own pace; the engine's
+    executed past is the robot's path (SessionConfig.forecast_from_robot), so the plan's body
+    stays near the robot instead of 2 m ahead of it (it starts each forecast from the robot)."""
+    import math
+
+    from engine.checkpoint import load_checkpoint
+    from engine.model_process import InProcessModel
+    from engine.motion import body_root
+    from engine.scene import Scene
+
+    session = LiveSession(InProcessModel(load_checkpoint(shipped_checkpoint_dir())),
+                          SessionConfig(lockstep=True, scene=Scene()))
+    try:
+        session.start(threaded=False)
+        assert session.handle("walk forward").ok
+        session.step_until(5.0)
+        robot = session.robot_in_engine_world()
+        body = body_root(*session.engine.pose_at(session.clock_s))
+        status = session.engine.status()
+    finally:
+        session.close()
+    assert status.replans >= 4 and session.tracker.falls == 0
+    gap = math.hypot(body[0] - robot[0], body[1] - robot[1])
+    assert gap < 0.8, f"the plan's body is {gap:.2f} m from the robot"

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -151,3 +153,24 @@ def test_normalizer_file_errors(tmp_path):
     save_file({"mean": np.zeros(3, np.float32), "std": np.zeros(3, np.float32)}, str(zero), metadata={"format": m.STATS_FORMAT})
     with pytest.raises(StatsFormatError, match="field 'std': statistics must be finite with std > 0"):
         m.Normalizer.load(zero)
+
+
+def test_a_frame_moved_to_a_root_stands_there_with_its_posture():
+    from engine import skeleton as sk
+    from engine.motion import body_root, floor_compose, floor_relative, moved_to_root
+
+    rng = np.random.default_rng(3)
+    pose, trans = sk.rest_pose_upright(1)
+    pose, trans = pose[0] + rng.normal(0, 0.2, (24, 3)), trans[0] + np.array([1.0, -2.0, 0.0])
+    root = (0.4, 0.7, 2.5)
+    moved_pose, moved_trans = moved_to_root(pose, trans, root)
+    np.testing.assert_allclose(body_root(moved_pose, moved_trans), root, atol=1e-9)
+    before = sk.joints_from_pose(pose[None], trans[None])[0]
+    after = sk.joints_from_pose(moved_pose[None], moved_trans[None])[0]
+    np.testing.assert_allclose(after[:, 2], before[:, 2], atol=1e-9)  # heights kept
+    np.testing.assert_allclose(np.linalg.norm(after - after[0], axis=1), np.linalg.norm(before - before[0], axis=1),
+                               atol=1e-9)  # the posture is the same body's, turned
+    a, b = (1.0, 2.0, 0.5), (-0.5, 0.3, -2.9)
+    np.testing.assert_allclose(floor_compose(a, floor_relative(a, b))[:2], b[:2], atol=1e-12)
+    assert math.isclose(math.remainder(floor_compose(a, floor_relative(a, b))[2] - b[2], 2 * math.pi), 0.0,
+                        abs_tol=1e-12)

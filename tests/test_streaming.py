@@ -211,3 +211,35 @@ def test_ego_buffer_encodes_each_frame_once_and_keeps_its_span():
             buffer.push_frame(2.9, np.zeros((64, 64, 3), np.uint8))
     finally:
         buffer.close()
+
+
+def test_forecasts_go_on_from_where_the_body_really_is(text_encoder):
+    """A body that stays where it stood while the plan walks ("walk forward", the live robot
+    walking slower): with body_root given, the executed past is the plan's posture there, and
+    each forecast starts from it, not from where the plan had walked to."""
+    from engine.motion import body_root
+
+    with _engine(text_encoder) as engine:
+        engine.start(0.0)
+        still = body_root(*engine.pose_at(0.0))
+        _prompt_and_wait(engine, "walk forward", 0.0)
+        plans, t = [], 0.0
+        engine.plan_listeners.append(plans.append)
+        while t < 5.0:
+            before = engine.status().replans
+            engine.advance(t, body_root=still)
+            if engine.replan_due:
+                engine.wait_for_plan(before, timeout_s=30)
+            t += 1 / 30
+        forecasts = [p for p in plans if p.task == "forecast"]
+        assert len(forecasts) >= 3
+        for plan in forecasts:  # its first frame stands where the body stood, not metres ahead
+            x, y, _ = body_root(*engine_frame(plan, plan.requested_s))
+            assert math.hypot(x - still[0], y - still[1]) < 0.3, (plan.requested_s, x - still[0], y - still[1])
+        walked = body_root(*engine_frame(plans[-1], plans[-1].requested_s + 2.0))
+        assert walked[0] - still[0] > 0.3  # ... and from there it walks on
+
+
+def engine_frame(plan, t_s):
+    i = plan.frame_index(t_s)
+    return plan.pose_aa[i], plan.trans[i]

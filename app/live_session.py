@@ -402,7 +402,9 @@ class LiveSession:
                  f"re-plan {1e3 * s.last_replan_s:.0f} ms (median {1e3 * s.median_replan_s:.0f})",
                  f"plans {s.replans}", f"falls {self.tracker.falls}"]
         tracker = self.tracker
-        if tracker.stepping:
+        if tracker.kicking:
+            parts.append(f"kicking (kick {tracker.kicks + 1})")
+        elif tracker.stepping:
             parts.append(f"stepping (walk {tracker.walks + 1})")
         if tracker.reference_lag_m >= 0.05:
             parts.append(f"{tracker.reference_lag_m:.2f} m behind the reference")

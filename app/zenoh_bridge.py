@@ -475,6 +475,7 @@ class ZenohBridge:
                    "falls": self.session.tracker.falls, "errors": s.errors,
                    "held": self.session.tracker.held_reason or None,
                    "stepping": self.session.tracker.stepping, "walks": self.session.tracker.walks,
+                   "kicking": self.session.tracker.kicking, "kicks": self.session.tracker.kicks,
                    "reference_lag_m": round(self.session.tracker.reference_lag_m, 3),
                    "stand_in": self.session.tracker.stand_in or None,
                    "dropped": {key: n for key, n in self.dropped.items() if n}}

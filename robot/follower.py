@@ -22,6 +22,7 @@ controller's reference for this tick and returns its torques. It owns:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -56,6 +57,9 @@ class FollowConfig:
     max_joint_speed_rad_s: float | None = None  # the live app: 4 (a model's few-step samples swing a hand at 5 m/s)
     max_squat_m: float | None = None  # the live app: 0.2 (deeper squats sank and fell)
     max_torso_tilt_deg: float | None = None  # the live app: 40
+    # a walk given while following (walk(): the live robot) takes over from the last target over this long: the
+    # joints, the CoM height and the trunk go from where they were told to be to the walk's (stand pose, upright)
+    walk_blend_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,7 @@ class ReferenceFollower:
         self.speed_limited_ticks = 0  # ticks whose target was slowed to max_joint_speed_rad_s
         self.last_target: FollowTarget | None = None
         self.last_steps: StepTargets | None = None  # this tick's walk targets (None while not stepping)
+        self._walk_from: FollowTarget | None = None  # the target when walk() was called (walk_blend_s starts there)
         self.started_s = 0.0
 
     def start(self, source: ReferenceSource, t_s: float, q_from_rad: np.ndarray) -> None:
@@ -112,6 +117,7 @@ class ReferenceFollower:
         or robot.stepping.WalkPlan, anything with targets(t_s) and duration_s), from t_s on; the
         footwork is done when the walk is."""
         self.footwork = PlannedWalk(plan, t_s - self.started_s)
+        self._walk_from = self.last_target
 
     def tick(self, state: RobotState, t_s: float) -> np.ndarray:
         """Set the controller's reference for t_s and step it: (29,) torques N m. Errors of the
@@ -143,17 +149,31 @@ class ReferenceFollower:
             q_target = stand + share * (q_target - stand)
             qd_target = share * qd_target
             com_offset[2] = 0.0
+        beta = self._walk_blend(t_ref) if steps is not None else 1.0
+        if beta < 1.0:  # a walk just given: from the last target to the walk's
+            start = self._walk_from
+            q_target = (1 - beta) * start.q_rad + beta * q_target
+            com_offset = (1 - beta) * start.com_offset_m + beta * com_offset
+            steps = dataclasses.replace(steps, R_world_trunk=blend_rotation(start.R_world_torso, steps.R_world_trunk,
+                                                                            beta))
         if c.max_joint_speed_rad_s is not None:
             q_target, qd_target = self._speed_limited(q_target)
         R_frame = frame.R_world_torso
         if c.max_torso_tilt_deg is not None:
             R_frame = tilt_limited(R_frame, c.max_torso_tilt_deg)
-        R_torso = blend_rotation(self._R_torso_start, R_frame, alpha)
+        R_torso = blend_rotation(self._R_torso_start, R_frame, alpha) if steps is None else steps.R_world_trunk
         self.controller.set_reference(q_target, qd_target, com_offset_m=com_offset, R_world_torso=R_torso,
                                       contacts=contacts, steps=steps)
         self.last_target = FollowTarget(q_target, qd_target, com_offset, R_torso)
         self.last_steps = steps
         return self.controller.step(state)
+
+    def _walk_blend(self, t_ref: float) -> float:
+        """0 -> 1 (smoothstep) over walk_blend_s from the start of a walk given by walk()."""
+        if not isinstance(self.footwork, PlannedWalk) or self._walk_from is None or self.config.walk_blend_s <= 0:
+            return 1.0
+        u = min(1.0, max(0.0, (t_ref - self.footwork.offset_s) / self.config.walk_blend_s))
+        return u * u * (3 - 2 * u)
 
     def _speed_limited(self, q_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """q_target moved toward from the last tick's target by at most max_joint_speed_rad_s,

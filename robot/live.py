@@ -25,7 +25,12 @@ when it is not), at its own pace. Walks are planned by placo in a process of its
 (robot.footwork: planning takes 0.1-0.6 s and holds the interpreter lock); at a walk's end
 the next is asked for if the reference still walks, else the robot follows the posture
 again, planted where it stands. `reference_lag_m` is how far the robot stands from where
-the re-anchored reference stands now. Not live yet: kicks in single support (free swings).
+the re-anchored reference stands now. Kicks: when, planted, the reference swings one foot
+up (a kick, a lift) within the next `kick_horizon_s`, the robot shifts its balance onto
+the other foot and swings that one along the reference's path fitted into what it holds
+on one foot (robot.stepping.SwingPlan, as `robot track` does), then shifts back and
+follows the posture again (`kicking`, `kicks`). Each walk or kick takes over from the
+posture followed over `walk_blend_s`.
 
 Frames the robot cannot do (robot.stand_in: a jump's flight, lying down, a run) are not
 retargeted: the stand pose fades in instead (`stand_in` says what is replaced now,
@@ -58,13 +63,14 @@ from engine import rotations as rot
 from engine.errors import EgoPriMoError
 from engine.motion import FloorPose, floor_compose, floor_relative
 from robot.control import SOLE_FRAMES, FallEvent, WholeBodyController, flatten_sole
-from robot.follower import FollowConfig, FollowTarget, ReferenceFollower
+from robot.follower import LOWER_BODY, FollowConfig, FollowTarget, ReferenceFollower
 from robot.footwork import FootworkPlanner, SampledWalk, StandStill
 from robot.reference import ReferenceFrame, blend_rotation
-from robot.retarget import RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, check_joints, yaw_of
+from robot.retarget import (SIDES, RetargetConfig, RetargetInputError, RetargetSolveError, Retargeter, check_joints,
+                            yaw_of)
 from robot.sim import SimulatedG1
-from robot.stand_in import STAND_INS, StandInRules
-from robot.stepping import StepConfig
+from robot.stand_in import SMPL_FEET, STAND_INS, StandInRules, foot_lift_m
+from robot.stepping import StepConfig, SwingPlan, fit_swing_to_envelope
 
 # what a bad reference raises on its way to the motors (robot.retarget, robot.control, robot.sim all
 # raise EgoPriMoError subclasses that are also ValueErrors; numpy's LinAlgError is a ValueError too)
@@ -78,6 +84,7 @@ REFERENCE_FPS = 30.0
 # steps fell 4 times and 0.12 m / 0.2 rad 3 times, these once, all while stepping. A live walk may end 8 cm short of
 # its goal: the next one starts from where it ends
 LIVE_STEPS = StepConfig(reach_tolerance_m=0.08)
+KICK_SET_OFF_SPEED_M_S = 0.1  # a kick's path starts where the swinging foot moved slower than this
 LAG_EVERY_S = 0.1  # how often the robot's lag behind the reference is measured
 SOLVE_TIMES_KEPT = 2500  # the controller's QP solve times kept (10 s at 250 Hz)
 SMPL_LEFT_ANKLE, SMPL_RIGHT_ANKLE = 7, 8
@@ -103,16 +110,33 @@ class LiveConfig:
     step_min_turn_deg: float = 20.0  # ... this over the horizon: no walk
     walk_max_m: float = 0.8
     walk_max_turn_deg: float = 45.0
+    # ... and at most this many footsteps at the step limits (a side step of 0.8 m is 16: the longest walks, planned
+    # once from rest, fell late in them, 15 s in, where the feet had landed off the plan step after step)
+    walk_max_steps: int = 6
     # the robot lags the reference's way by at most this much: the rest is let go (a 0.45 m/s walk ahead of a
     # 0.2 m/s robot would otherwise keep it walking for half a minute after the prompt stopped)
     max_lag_m: float = 1.2
     max_lag_turn_deg: float = 90.0
     step_config: StepConfig = LIVE_STEPS
-    # a walk starts from rest: a robot further than settle_tolerance_rad from the stand pose (any joint) or whose
+    # a walk starts from rest: a robot further than settle_tolerance_rad from the stand pose (a leg or waist joint) or whose
     # pelvis moves faster than settle_speed_m_s first stands still for settle_s, legs and arms to the stand pose
     settle_tolerance_rad: float = 0.3
     settle_speed_m_s: float = 0.1
     settle_s: float = 1.0
+    # a walk (or the settling before one) takes over from the posture followed over this long (the follower's
+    # walk_blend_s): told at once to stand upright, the stand pose and the CoM at standing height, a robot in a bow,
+    # a squat or a reach fell (5 of 6 falls in 450 s of prompts, bench/live_falls.py --prompts all, were in a walk
+    # or its settling)
+    walk_blend_s: float = 0.8
+    # kicks: when, planted, the reference swings one foot (kick_min_height_m up or more, for kick_min_s or more,
+    # from a moment after now to a landing within kick_horizon_s, the other foot within kick_off_floor_m of the
+    # floor all along), the robot shifts its balance onto the other foot and swings it along the reference's path,
+    # fitted into what it holds on one foot (robot.stepping.SwingPlan, as `robot track` does), at its own pace
+    kicks: bool = True
+    kick_horizon_s: float = 2.5
+    kick_min_height_m: float = 0.10
+    kick_min_s: float = 0.25
+    kick_off_floor_m: float = 0.04
     step_look_every_s: float = 0.5  # how often the planted robot looks whether the reference walks
     # the reference's frames the robot cannot do (a jump's flight, lying down, a run), which it stands in for
     stand_in_rules: StandInRules = StandInRules()
@@ -277,7 +301,8 @@ class LiveTracker:
         self.config = config
         self.follower = ReferenceFollower(self.controller, FollowConfig(
             ramp_in_s=config.ramp_in_s, stepping=False, max_joint_speed_rad_s=config.max_joint_speed_rad_s,
-            max_squat_m=config.max_squat_m, max_torso_tilt_deg=config.max_torso_tilt_deg))
+            max_squat_m=config.max_squat_m, max_torso_tilt_deg=config.max_torso_tilt_deg,
+            walk_blend_s=config.walk_blend_s))
         self.clock_offset_s = 0.0
         self.falls = 0
         self.fall_events: list[FallEvent] = []
@@ -293,6 +318,7 @@ class LiveTracker:
         self._walk_anchor: tuple[Stance, Stance] | None = None  # (reference, robot) stances tied when a walk began
         self._next_look_s = 0.0
         self.walks = 0  # walks stepped to their end
+        self.kicks = 0  # kicks (free swings) swung to their end
         # how far the robot stands from where the reference, re-anchored on the robot (see _walk_goal), stands
         # now (m; 0 while no walk is under way), measured every LAG_EVERY_S
         self.reference_lag_m = 0.0
@@ -304,6 +330,12 @@ class LiveTracker:
     def stepping(self) -> bool:
         """The robot is stepping along a planned walk."""
         return self.follower.stepping
+
+    @property
+    def kicking(self) -> bool:
+        """The robot is swinging a kick (a free swing on one foot, or shifting its balance for one)."""
+        footwork = self.follower.footwork
+        return footwork is not None and isinstance(footwork.plan, SwingPlan)
 
     @property
     def stand_in(self) -> str:
@@ -472,31 +504,98 @@ class LiveTracker:
         walk = self.follower.footwork
         if walk is not None and not walk.done:
             return
-        if walk is not None:  # a walk (or the settling before one) has just ended
-            if not isinstance(walk.plan, StandStill):
+        if walk is not None:  # a walk, a kick (or the settling before one) has just ended
+            if isinstance(walk.plan, SwingPlan):
+                self.kicks += 1
+            elif not isinstance(walk.plan, StandStill):
                 self.walks += 1
             goal = self._walk_goal(joints_at, t)
-            if goal is None:
-                self._replant(joints_at, t)
-            else:
+            # a kick right after a walk or a settle (not after a kick: the reference's is done by then)
+            swing = self._swing_ahead(joints_at, t) if goal is None and not isinstance(walk.plan, SwingPlan) else None
+            if goal is not None:
                 self._request_walk(goal)
+            elif swing is not None:
+                self._start_swing(*swing, t)
+            else:
+                self._replant(joints_at, t)
             return
         if t < self._next_look_s:
             return
         self._next_look_s = t + self.config.step_look_every_s
         goal = self._walk_goal(joints_at, t)
-        if goal is None:
+        swing = self._swing_ahead(joints_at, t) if goal is None else None
+        if goal is None and swing is None:
             return
-        if self._at_rest():
-            self._request_walk(goal)
-        else:  # settle first: legs and arms to the stand pose, the balance between the feet; then the walk
+        if not self._at_rest():  # settle first: legs and arms to the stand pose, the balance between the feet
             soles = tuple(flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
             self.follower.walk(StandStill(soles, self.config.settle_s), t)
+        elif goal is not None:
+            self._request_walk(goal)
+        else:
+            self._start_swing(*swing, t)
+
+    def _swing_ahead(self, joints_at: Callable[[float], np.ndarray], t: float) -> tuple[str, np.ndarray] | None:
+        """A kick (or a lift of one foot) in the reference over the next kick_horizon_s: one
+        foot rising kick_min_height_m or more above where it stands, from a frame after now
+        to a landing within the horizon, while the other stays down. (side, (n, 4, 4) the
+        swinging sole's path from the frame before lift-off to landing, in the frame of the
+        reference's standing sole), or None."""
+        c = self.config
+        if not c.kicks:
+            return None
+        k0 = _frame_at(t)
+        try:
+            frames = [_checked_about_pelvis(joints_at(k / REFERENCE_FPS), k)
+                      for k in range(k0, k0 + int(c.kick_horizon_s * REFERENCE_FPS) + 1)]
+        except RetargetInputError:
+            return None
+        lifts = np.array([[foot_lift_m(joints, side) for side in (0, 1)] for joints, _ in frames])  # (n, 2) m
+        for i, side in enumerate(SIDES):
+            up = lifts[:, i] > c.kick_off_floor_m
+            lift = int(np.argmax(up))
+            if not up.any() or lift == 0 or up[-1]:  # no swing, one already under way, or landing beyond the plan
+                continue
+            land = lift + int(np.argmax(~up[lift:]))
+            if (lifts[lift:land, i].max() < c.kick_min_height_m or land - lift < c.kick_min_s * REFERENCE_FPS
+                    or lifts[lift - 1:land + 1, 1 - i].max() > c.kick_off_floor_m):
+                continue  # a step (low, short) or the other foot off the floor too (a walk, a jump)
+            start = lift - 1  # back to where the foot set off (it moves ahead before it is off the floor)
+            while start > 0 and np.linalg.norm(_smpl_sole(*frames[start], i)[:2, 3] - _smpl_sole(*frames[start - 1], i)[
+                    :2, 3]) * REFERENCE_FPS > KICK_SET_OFF_SPEED_M_S:
+                start -= 1
+            T_stand = _smpl_sole(*frames[start], 1 - i)
+            path = np.array([np.linalg.inv(T_stand) @ _smpl_sole(*frames[k], i) for k in range(start, land + 1)])
+            return side, path
+        return None
+
+    def _start_swing(self, side: str, path: np.ndarray, t: float) -> None:
+        """Swing `side`'s foot along the reference's path (fitted into what the G1 holds on one
+        foot, robot.stepping.fit_swing_to_envelope) from where the robot's feet stand."""
+        sc = self.config.step_config
+        i = SIDES.index(side)
+        soles = [flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES]
+        # the reference's swing as a move of the foot from where it set off, put on the robot's foot (the human's
+        # feet stand apart and point otherwise), landing where it set off: the reference's landing is where its
+        # foot dips below kick_off_floor_m, 0.1-0.2 m ahead, and with the envelope's 0.25 m beyond that the robot's
+        # foot went 0.45 m ahead and its CoM ran after it (a step after the kick is the next walk's)
+        start = np.linalg.inv(soles[1 - i]) @ soles[i]  # the robot's swinging sole, seen from its standing one
+        u = np.linspace(0.0, 1.0, len(path))[:, None]
+        moved = path[:, :2, 3] - path[0, :2, 3] - (u * u * (3 - 2 * u)) * (path[-1, :2, 3] - path[0, :2, 3])
+        on_robot = np.repeat(start[None], len(path), axis=0)
+        on_robot[:, :2, 3] += moved
+        on_robot[:, 2, 3] = path[:, 2, 3]
+        path = fit_swing_to_envelope(on_robot, sc.swing_forward_max_m, sc.swing_back_max_m, sc.swing_height_max_m)
+        slowdown = max(sc.swing_slowdown, sc.swing_min_s * REFERENCE_FPS / max(len(path) - 1, 1))
+        plan = SwingPlan(side, soles[1 - i], soles[i], path, REFERENCE_FPS, sc.swing_shift_s, sc.swing_shift_s,
+                         slowdown)
+        self.follower.walk(plan, t)
+        log.info("live: kicking with the %s foot (%.1f s) from t=%.2f s", side, plan.duration_s, t)
 
     def _at_rest(self) -> bool:
-        """The robot stands near the stand pose, its pelvis nearly still: a walk can start."""
+        """The robot's legs and waist are near the stand pose, its pelvis nearly still: a walk or
+        a kick can start (the arms go to the stand pose over the walk's first walk_blend_s)."""
         state = self.sim.observe()
-        off = np.abs(np.asarray(state.joint_pos_rad, float) - self.controller.stand_joint_pos_rad).max()
+        off = np.abs(np.asarray(state.joint_pos_rad, float) - self.controller.stand_joint_pos_rad)[LOWER_BODY].max()
         return (off < self.config.settle_tolerance_rad
                 and float(np.linalg.norm(state.base_lin_vel_m_s[:2])) < self.config.settle_speed_m_s)
 
@@ -551,9 +650,14 @@ class LiveTracker:
         if lag > 1.0:  # too far behind: the robot is not to catch up, only to go on; the anchor slides
             dx, dy, dyaw = dx / lag, dy / lag, dyaw / lag
             self._walk_anchor = (ref_ahead, floor_compose(robot, (dx, dy, dyaw)))
-        scale = min(1.0, c.walk_max_m / max(math.hypot(dx, dy), 1e-9))
         limit = math.radians(c.walk_max_turn_deg)
-        x, y, yaw = floor_compose(robot, (dx * scale, dy * scale, float(np.clip(dyaw, -limit, limit))))
+        dyaw = float(np.clip(dyaw, -limit, limit))
+        steps = c.step_config  # the footsteps the walk needs, at the step limits: at most walk_max_steps
+        needed = max(dx / steps.max_step_forward_m if dx > 0 else -dx / steps.max_step_backward_m,
+                     abs(dy) / steps.max_step_side_m, abs(dyaw) / steps.max_turn_rad)
+        step_scale = min(1.0, c.walk_max_steps / max(needed, 1e-9))
+        scale = min(step_scale, c.walk_max_m / max(math.hypot(dx, dy), 1e-9))
+        x, y, yaw = floor_compose(robot, (dx * scale, dy * scale, dyaw * step_scale))
         left, right = (flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
         spacing = float(np.linalg.norm(left[:2, 3] - right[:2, 3]))
         R_goal = rot.rotation_about_z(yaw)
@@ -609,6 +713,19 @@ def _checked_about_pelvis(joints: np.ndarray, frame: int) -> tuple[np.ndarray, n
 
 def _small(d: Stance, config: LiveConfig) -> bool:
     return math.hypot(d[0], d[1]) < config.step_min_move_m and abs(d[2]) < math.radians(config.step_min_turn_deg)
+
+
+def _smpl_sole(joints: np.ndarray, pelvis_xy: np.ndarray, side: int) -> np.ndarray:
+    """(4, 4) a flat sole pose for SMPL joints' (24, 3, about their pelvis at pelvis_xy) foot
+    `side` (0 left): midway between its ankle and its ball, as high as the foot is off the
+    floor (robot.stand_in.foot_lift_m), pointing from the ankle to the ball."""
+    ankle, ball = SMPL_FEET[side]
+    d = joints[ball, :2] - joints[ankle, :2]
+    T = np.eye(4)
+    T[:3, :3] = rot.rotation_about_z(math.atan2(d[1], d[0]))
+    T[:2, 3] = pelvis_xy + 0.5 * (joints[ankle, :2] + joints[ball, :2])
+    T[2, 3] = max(foot_lift_m(joints, side), 0.0)
+    return T
 
 
 def _frame_at(t_s: float) -> int:

@@ -225,6 +225,20 @@ def test_a_walk_goes_at_most_its_length_and_the_robot_lags_at_most_its_lag(sim, 
     assert 0.5 * (left[0, 3] + right[0, 3]) - start_x == pytest.approx(0.4, abs=1e-3)
 
 
+def test_a_walk_takes_at_most_walk_max_steps_footsteps(sim, trackers):
+    """A side step of 1 m to the left: at 0.05 m a step (StepConfig.max_step_side_m) the next
+    walk goes 6 steps' worth (walk_max_steps), 0.3 m, not walk_max_m's 0.8."""
+    stand = _standing()
+    beside = stand + np.array([0.0, 1.0, 0.0])
+    reference = lambda t_s: stand if t_s < 0.5 else beside  # noqa: E731
+    tracker = trackers(sim, config=LiveConfig(walk_max_m=0.8, walk_max_steps=6))
+    tracker.reset(reference)
+    start_x, start_y, _ = tracker._robot_stance()
+    left, right = tracker._walk_goal(reference, 0.0)
+    assert 0.5 * (left[1, 3] + right[1, 3]) - start_y == pytest.approx(6 * 0.05, abs=1e-3)
+    assert abs(0.5 * (left[0, 3] + right[0, 3]) - start_x) < 0.01
+
+
 
 def test_a_reference_far_from_the_origin_is_followed(sim, trackers):
     """A long session's plan walks far from the engine's origin (11.6 m after 140 s of prompts):
@@ -295,3 +309,29 @@ def test_a_reference_on_the_floor_at_the_restart_is_held_and_says_why(sim, track
     for _ in range(100):
         assert tracker.tick(lambda t_s: _lying()).fell is None
     assert tracker.release(lambda t_s: _standing()) and not tracker.held_reason
+
+
+def test_a_reference_that_kicks_is_swung_on_one_foot(sim, trackers):
+    """The right leg swung forward and up (hip flexed 0.8 rad, 1.2-2.3 s) while the left foot
+    stands: the live robot shifts onto its left foot and swings its right one (a free swing,
+    robot.stepping.SwingPlan), lands it and stands on, without a fall."""
+    pose, trans = sk.rest_pose_upright(1)
+    for shoulder, angle in ((SMPL_L_SHOULDER, -1.3), (SMPL_R_SHOULDER, 1.3)):
+        pose[0, shoulder] = [0, 0, angle]
+
+    def reference(t_s: float) -> np.ndarray:
+        up = float(np.clip((t_s - 1.2) / 0.4, 0, 1)) * float(np.clip((2.3 - t_s) / 0.4, 0, 1))
+        kicked = pose.copy()
+        kicked[0, 2] = [-0.8 * up * up * (3 - 2 * up), 0.0, 0.0]  # the right hip flexed (SMPL x: pitch)
+        return sk.joints_from_pose(kicked, trans)[0]
+
+    tracker = trackers(sim)
+    tracker.reset(reference)
+    kicking, right_sole_z = False, []
+    while tracker.clock_s < 7.0:
+        assert tracker.tick(reference).fell is None
+        kicking |= tracker.kicking
+        right_sole_z.append(float(tracker.controller.robot.get_T_world_frame("right_foot")[2, 3]))
+    assert kicking and tracker.kicks == 1 and tracker.walks == 0 and tracker.falls == 0
+    assert max(right_sole_z) > 0.05, f"the right sole rose {max(right_sole_z):.3f} m"
+    assert right_sole_z[-1] < 0.02 and not tracker.stepping  # landed, planted again

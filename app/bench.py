@@ -174,9 +174,11 @@ def bench_quality_vs_steps(repeats: int) -> dict[str, float]:
 
 
 def bench_live_session(repeats: int, duration_s: float | None = None, session=None) -> dict[str, float]:
-    from app.bench_live import bench_live
+    """The live app with everything running, a prompt every 5 s of thirteen kinds (walks, turns, a
+    side step and a kick among them: the robot steps)."""
+    from app.bench_live import ALL_KINDS_PROMPTS, bench_live
 
-    return bench_live(duration_s or (10.0 if repeats < 15 else 60.0), session=session)
+    return bench_live(duration_s or (10.0 if repeats < 15 else 60.0), session=session, prompts=ALL_KINDS_PROMPTS)
 
 
 def bench_remote_session(repeats: int, session=None) -> dict[str, float]:

@@ -18,6 +18,11 @@ import numpy as np
 
 PROMPTS = ("wave your right hand", "raise both hands", "squat down", "punch with your right hand", "bow",
            "clap your hands", "stand still")
+# thirteen kinds, the robot's feet among them: walks, turns, a side step, a kick, a reach (bench/live_falls.py,
+# bench/live_session.py --prompts all)
+ALL_KINDS_PROMPTS = ("walk forward", "wave your right hand", "turn left", "squat down", "walk backward",
+                     "clap your hands", "turn right", "raise both hands", "side step to the left", "bow",
+                     "kick the ball", "reach for the table", "stand still")
 
 
 def rss_mb(pid: int | str = "self") -> float:
@@ -52,12 +57,14 @@ def live_app_session(source: str = "sim"):
         session.close()
 
 
-def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print, session=None) -> dict[str, float]:
-    """Run a scripted live session of `duration_s` simulated seconds (in real time): a fresh
-    one, or `session` (from live_app_session, not yet prompted) left running."""
+def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print, session=None,
+               prompts: tuple[str, ...] = PROMPTS) -> dict[str, float]:
+    """Run a scripted live session of `duration_s` simulated seconds (in real time), a prompt
+    of `prompts` in turn every `every_s`: a fresh session, or `session` (from
+    live_app_session, not yet prompted) left running."""
     if session is None:
         with live_app_session() as session:
-            return bench_live(duration_s, every_s, say, session)
+            return bench_live(duration_s, every_s, say, session, prompts)
     prompt_latency, rtf, memory, fall_prompts = [], [], [], []
     falls_seen = 0
     session.wait_until(2.0)
@@ -67,7 +74,7 @@ def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print, sessio
     while session.clock_s < duration_s and session.running:
         if session.clock_s >= next_prompt:
             plans = session.engine.status().replans
-            prompt = PROMPTS[k % len(PROMPTS)]
+            prompt = prompts[k % len(prompts)]
             session.handle(prompt)
             k += 1
             next_prompt += every_s
@@ -91,6 +98,9 @@ def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print, sessio
     return {
         "live_duration_s": float(duration_s),
         "live_prompts": float(len(prompt_latency)),
+        "live_prompt_kinds": float(len(set(prompts[:k]))),
+        "live_walks": float(session.tracker.walks),
+        "live_kicks": float(session.tracker.kicks),
         "live_prompt_to_motion_median_ms": 1e3 * float(np.median(prompt_latency)) if prompt_latency else float("nan"),
         "live_prompt_to_motion_max_ms": 1e3 * float(np.max(prompt_latency)) if prompt_latency else float("nan"),
         "live_replan_median_ms_last_50": 1e3 * status.median_replan_s,

@@ -495,8 +495,16 @@ class LiveSession:
         return float(state.base_pos_m[0]), float(state.base_pos_m[1]), float(math.atan2(R[1, 0], R[0, 0]))
 
     def _tie_root(self, t_s: float) -> None:
-        """Tie the engine's world to the simulator's where the plan's body and the robot stand now."""
+        """Tie the engine's world to the simulator's where the plan's body and the robot stand now;
+        forecasting from the robot's path, the two are then one world for the tracker's walks too."""
         self._root_tie = (body_root(*self.engine.pose_at(t_s)), self._robot_root())
+        if self.config.forecast_from_robot:
+            self.tracker.reference_to_sim = self._engine_to_sim
+
+    def _engine_to_sim(self, pose: FloorPose) -> FloorPose:
+        """A pose on the floor of the engine's world, in the simulator's (through the tie)."""
+        body0, robot0 = self._root_tie
+        return floor_compose(robot0, floor_relative(body0, pose))
 
     def robot_in_engine_world(self) -> FloorPose | None:
         """Where the robot's pelvis is (x m, y m, heading rad) in the engine's world, through the

@@ -17,11 +17,6 @@ import logging
 import os
 
 
-ALL_PROMPTS = ("walk forward", "wave your right hand", "turn left", "squat down", "walk backward", "clap your hands",
-               "turn right", "raise both hands", "side step to the left", "bow", "kick the ball",
-               "reach for the table", "stand still")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--duration", type=float, default=150.0, help="simulated seconds")
@@ -49,7 +44,7 @@ def main() -> None:
         logging.disable(logging.NOTSET)
         logging.basicConfig(level=logging.ERROR, format="%(message)s")
         logging.getLogger("robot.live").setLevel(logging.INFO)
-    from app.bench_live import PROMPTS
+    from app.bench_live import ALL_KINDS_PROMPTS, PROMPTS
     from app.live_session import LiveSession, SessionConfig
     from engine.checkpoint import load_checkpoint, shipped_checkpoint_dir
     from engine.model_process import InProcessModel, faster_precision
@@ -57,7 +52,7 @@ def main() -> None:
     from engine.streaming import StreamConfig
     from robot.live import LiveConfig
 
-    prompts = {"bench": PROMPTS, "all": ALL_PROMPTS}.get(args.prompts)
+    prompts = {"bench": PROMPTS, "all": ALL_KINDS_PROMPTS}.get(args.prompts)
     if prompts is None:
         prompts = tuple(p.strip() for p in args.prompts.split(";") if p.strip())
         if not prompts:

@@ -120,7 +120,9 @@ class ControllerConfig:
     com_z_kp: float = 100.0
     dcm_gain_1_s: float = 20.0  # capture-point law: d(xi)/dt = -k (xi - xi_ref)
     support_margin_m: float = 0.02  # the commanded ZMP and the CoM target stay this far inside the soles
-    step_dcm_gain_1_s: float = 3.0  # the capture-point law's gain while walking (it tracks the plan's)
+    # the capture-point law's gain while walking (it tracks the plan's): at 3, 5 of 10 diagonal and side walks of
+    # 0.4-1 m (walk_motion, offline) fell, and the live robot fell in side steps; at 4.5, 6 and 10 none
+    step_dcm_gain_1_s: float = 6.0
     step_support_margin_m: float = 0.01  # ... and its ZMP margin
     com_z_offset_range_m: tuple[float, float] = (-0.25, 0.05)  # the reference's CoM height offset is clipped to this
     # torso and posture

@@ -316,6 +316,10 @@ class LiveTracker:
         # walks planned in a process of their own
         self.planner = FootworkPlanner(config.step_config) if config.stepping else None
         self._walk_anchor: tuple[Stance, Stance] | None = None  # (reference, robot) stances tied when a walk began
+        # where a stance in the reference's world is in the simulator's, when the two are one world (the live
+        # session's engine forecasts from the robot's own path and ties the worlds): walks then go where the
+        # reference will stand, no anchor; None: the reference's world drifts from the robot's (anchored walks)
+        self.reference_to_sim: Callable[[Stance], Stance] | None = None
         self._next_look_s = 0.0
         self.walks = 0  # walks stepped to their end
         self.kicks = 0  # kicks (free swings) swung to their end
@@ -623,7 +627,10 @@ class LiveTracker:
         moved as the reference has moved since (to step_horizon_s ahead), puts it. Each walk
         goes at most walk_max_m / walk_max_turn_deg of the way; the robot lags at most
         max_lag_m / max_lag_turn_deg behind (beyond, the anchor slides along); once the robot
-        is there (within step_min_move_m / step_min_turn_deg) the anchor is let go."""
+        is there (within step_min_move_m / step_min_turn_deg) the anchor is let go. When the
+        reference's world is the robot's (reference_to_sim: the live session's engine plans
+        from the robot's own path), there is no anchor: the robot goes where the reference
+        will stand step_horizon_s ahead, at most max_lag_m / max_lag_turn_deg of the way."""
         c = self.config
         try:
             now, ahead = (_checked_about_pelvis(joints_at(time_s), _frame_at(time_s))
@@ -636,6 +643,14 @@ class LiveTracker:
             return None  # a jump's flight or a body on the floor: its feet say nothing about where to walk
         ref_now, ref_ahead = _stance(*now), _stance(*ahead)
         robot = self._robot_stance()
+        if self.reference_to_sim is not None:  # one world: the robot goes where the reference will stand
+            dx, dy, dyaw = floor_relative(robot, self.reference_to_sim(ref_ahead))
+            if _small((dx, dy, dyaw), c):
+                return None
+            lag = max(math.hypot(dx, dy) / c.max_lag_m, abs(dyaw) / math.radians(c.max_lag_turn_deg))
+            if lag > 1.0:
+                dx, dy, dyaw = dx / lag, dy / lag, dyaw / lag
+            return self._goal_stances(robot, dx, dy, dyaw)
         if self._walk_anchor is None:
             if _small(floor_relative(ref_now, ref_ahead), c):
                 return None
@@ -650,6 +665,12 @@ class LiveTracker:
         if lag > 1.0:  # too far behind: the robot is not to catch up, only to go on; the anchor slides
             dx, dy, dyaw = dx / lag, dy / lag, dyaw / lag
             self._walk_anchor = (ref_ahead, floor_compose(robot, (dx, dy, dyaw)))
+        return self._goal_stances(robot, dx, dy, dyaw)
+
+    def _goal_stances(self, robot: Stance, dx: float, dy: float, dyaw: float) -> tuple[np.ndarray, np.ndarray]:
+        """The (left, right) sole poses of a walk from `robot` toward (dx, dy, dyaw) seen from it,
+        cut to walk_max_m, walk_max_turn_deg and walk_max_steps, the feet as far apart as now."""
+        c = self.config
         limit = math.radians(c.walk_max_turn_deg)
         dyaw = float(np.clip(dyaw, -limit, limit))
         steps = c.step_config  # the footsteps the walk needs, at the step limits: at most walk_max_steps
@@ -670,15 +691,19 @@ class LiveTracker:
         return goal[0], goal[1]
 
     def _lag_m(self, joints_at: Callable[[float], np.ndarray], t: float) -> float:
-        """The robot's stance's distance from the reference's now, seen through the walk's anchor (0 without one)."""
-        if self._walk_anchor is None:
+        """The robot's stance's distance from the reference's now: in one world (reference_to_sim),
+        or seen through the walk's anchor (0 without one)."""
+        if self.reference_to_sim is None and self._walk_anchor is None:
             return 0.0
-        ref0, robot0 = self._walk_anchor
         try:
-            now = _checked_about_pelvis(joints_at(t), _frame_at(t))
+            now = _stance(*_checked_about_pelvis(joints_at(t), _frame_at(t)))
         except RetargetInputError:
             return self.reference_lag_m
-        target = floor_compose(robot0, floor_relative(ref0, _stance(*now)))
+        if self.reference_to_sim is not None:
+            target = self.reference_to_sim(now)
+        else:
+            ref0, robot0 = self._walk_anchor
+            target = floor_compose(robot0, floor_relative(ref0, now))
         dx, dy, _ = floor_relative(self._robot_stance(), target)
         return math.hypot(dx, dy)
 

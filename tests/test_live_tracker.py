@@ -335,3 +335,20 @@ def test_a_reference_that_kicks_is_swung_on_one_foot(sim, trackers):
     assert kicking and tracker.kicks == 1 and tracker.walks == 0 and tracker.falls == 0
     assert max(right_sole_z) > 0.05, f"the right sole rose {max(right_sole_z):.3f} m"
     assert right_sole_z[-1] < 0.02 and not tracker.stepping  # landed, planted again
+
+
+def test_in_one_world_the_robot_walks_to_where_the_reference_will_stand(sim, trackers):
+    """reference_to_sim set (the live session, its engine planning from the robot's path): no
+    anchor; the walk goes toward the reference's stance 2 s ahead, at most 6 footsteps of 0.1 m,
+    and a reference standing where the robot stands asks for no walk."""
+    stand = _standing()
+    ahead = stand + np.array([2.0, 0.0, 0.0])
+    tracker = trackers(sim)
+    tracker.reset(lambda t_s: stand)
+    tracker.reference_to_sim = lambda pose: pose  # the same world
+    start_x = tracker._robot_stance()[0]
+    assert tracker._walk_goal(lambda t_s: stand, 0.0) is None
+    left, right = tracker._walk_goal(lambda t_s: ahead, 0.0)
+    assert 0.5 * (left[0, 3] + right[0, 3]) - start_x == pytest.approx(0.6, abs=0.01)
+    assert tracker._walk_anchor is None
+    assert tracker._lag_m(lambda t_s: ahead, 0.0) == pytest.approx(2.0 - start_x + stand[[7, 8], 0].mean(), abs=0.05)

@@ -84,6 +84,7 @@ class ReferenceFollower:
         self.last_target: FollowTarget | None = None
         self.last_steps: StepTargets | None = None  # this tick's walk targets (None while not stepping)
         self._walk_from: FollowTarget | None = None  # the target when walk() was called (walk_blend_s starts there)
+        self._walk_blend_s = config.walk_blend_s
         self.started_s = 0.0
 
     def start(self, source: ReferenceSource, t_s: float, q_from_rad: np.ndarray) -> None:
@@ -112,12 +113,13 @@ class ReferenceFollower:
     def stepping(self) -> bool:
         return self.footwork is not None
 
-    def walk(self, plan, t_s: float) -> None:
+    def walk(self, plan, t_s: float, blend_s: float | None = None) -> None:
         """Step along a walk planned while following (the live robot: robot.footwork.SampledWalk
         or robot.stepping.WalkPlan, anything with targets(t_s) and duration_s), from t_s on; the
         footwork is done when the walk is."""
         self.footwork = PlannedWalk(plan, t_s - self.started_s)
         self._walk_from = self.last_target
+        self._walk_blend_s = self.config.walk_blend_s if blend_s is None else float(blend_s)
 
     def tick(self, state: RobotState, t_s: float) -> np.ndarray:
         """Set the controller's reference for t_s and step it: (29,) torques N m. Errors of the
@@ -169,10 +171,10 @@ class ReferenceFollower:
         return self.controller.step(state)
 
     def _walk_blend(self, t_ref: float) -> float:
-        """0 -> 1 (smoothstep) over walk_blend_s from the start of a walk given by walk()."""
-        if not isinstance(self.footwork, PlannedWalk) or self._walk_from is None or self.config.walk_blend_s <= 0:
+        """0 -> 1 (smoothstep) over walk_blend_s (or walk()'s blend_s) from the start of a walk given by walk()."""
+        if not isinstance(self.footwork, PlannedWalk) or self._walk_from is None or self._walk_blend_s <= 0:
             return 1.0
-        u = min(1.0, max(0.0, (t_ref - self.footwork.offset_s) / self.config.walk_blend_s))
+        u = min(1.0, max(0.0, (t_ref - self.footwork.offset_s) / self._walk_blend_s))
         return u * u * (3 - 2 * u)
 
     def _speed_limited(self, q_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

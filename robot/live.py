@@ -532,7 +532,8 @@ class LiveTracker:
             return
         if not self._at_rest():  # settle first: legs and arms to the stand pose, the balance between the feet
             soles = tuple(flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
-            self.follower.walk(StandStill(soles, self.config.settle_s), t)
+            settle_s = self._settle_s()
+            self.follower.walk(StandStill(soles, settle_s), t, blend_s=0.8 * settle_s)
         elif goal is not None:
             self._request_walk(goal)
         else:
@@ -594,6 +595,14 @@ class LiveTracker:
                          slowdown)
         self.follower.walk(plan, t)
         log.info("live: kicking with the %s foot (%.1f s) from t=%.2f s", side, plan.duration_s, t)
+
+    def _settle_s(self) -> float:
+        """How long the robot takes to stand still before a walk: settle_s, longer the further its
+        legs and waist are from the stand pose (settle_s per settle_tolerance_rad, at most 3 x: risen from a
+        deep squat in 0.8 s, the robot's CoM went 14 cm back over its heels and it fell)."""
+        state = self.sim.observe()
+        off = np.abs(np.asarray(state.joint_pos_rad, float) - self.controller.stand_joint_pos_rad)[LOWER_BODY].max()
+        return self.config.settle_s * min(3.0, max(1.0, float(off) / self.config.settle_tolerance_rad))
 
     def _at_rest(self) -> bool:
         """The robot's legs and waist are near the stand pose, its pelvis nearly still: a walk or

@@ -120,8 +120,12 @@ class SessionConfig:
     # rendered by the head camera, drawn in the view, recorded on /scene and put back by /reset
     scene: Scene = field(default_factory=default_scene)
     # the past the engine forecasts from is the motion the robot executed: the plan's posture at the robot's own
-    # pelvis place and heading (it walks and turns slower than the plan), so the plans go on from where it is
-    forecast_from_robot: bool = True
+    # pelvis place and heading, so the plans go on from where it is (and the walks go where the plan will stand).
+    # Off by default: on, the model's plans, each starting from a robot that lags, walked 1.7 x and turned 3.5 x
+    # faster ("walk forward" 4.6 m in 6 s, "turn left" 870 degrees), and the robot followed them worse (0.29 m
+    # walked, 0.34 m 10 s later; the turn aliased past 180 degrees in the 2 s look-ahead and the robot turned 44
+    # degrees, late) than the plans it was given (0.40 m, 1.31 m; +19, +86 degrees): bench/live_walk.py
+    forecast_from_robot: bool = False
     live: LiveConfig = LiveConfig()  # how the robot follows the plans (robot.live: limits, stepping, stand-ins)
 
 

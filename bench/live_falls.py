@@ -32,8 +32,8 @@ def main() -> None:
     parser.add_argument("--step-turn-rad", type=float, help="the live steps' largest turn per step")
     parser.add_argument("--walk-max-m", type=float, help="the longest walk the live robot takes at a time")
     parser.add_argument("--seed", type=int, default=0, help="the engine's sampling seed")
-    parser.add_argument("--planned-past", action="store_true",
-                        help="the engine forecasts from the plans it gave, not from the robot's executed path")
+    parser.add_argument("--robot-past", action="store_true",
+                        help="the engine forecasts from the robot's executed path, not from the plans it gave")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
@@ -64,11 +64,11 @@ def main() -> None:
                                walk_max_m=args.walk_max_m or live.walk_max_m)
     print(f"live steps: {live.step_config.max_step_forward_m} m forward, {live.step_config.max_turn_rad} rad; "
           f"walks of at most {live.walk_max_m} m; the engine forecasts from the "
-          f"{'plans' if args.planned_past else 'robot' + chr(39) + 's path'}", flush=True)
+          f"{'robot' + chr(39) + 's path' if args.robot_past else 'plans'}", flush=True)
     checkpoint = load_checkpoint(shipped_checkpoint_dir())
     session = LiveSession(InProcessModel(checkpoint, bf16=faster_precision(checkpoint).bf16),
                           SessionConfig(lockstep=True, realtime=False, scene=Scene(), live=live, stream=StreamConfig(seed=args.seed),
-                                        forecast_from_robot=not args.planned_past))
+                                        forecast_from_robot=args.robot_past))
     session.start(threaded=False)
     tracker = session.tracker
     k, next_prompt, prompt, reported = 0, 2.0, session.engine.status().prompt, 0

@@ -2,8 +2,8 @@
 in the app's own live session (app.live_session: the shipped model in this process, the
 head camera, the live tracker with stepping; lockstep: each re-plan is waited for, no wall
 clock) in the empty room. For each prompt, held for --prompt-s: the reference's travel and
-yaw change over that time (what the active plans moved, step by step: each forecast starts
-from the robot's executed path), and the robot's pelvis travel and yaw change by then and
+yaw change over that time (what the active plans moved, step by step: with --robot-past each
+forecast starts from the robot's executed path), and the robot's pelvis travel and yaw change by then and
 --after-s later (it walks at its own pace), with the walks it stepped and its falls. Yaw
 changes are unwrapped (the model's "turn left" can turn past 180 degrees).
 
@@ -31,7 +31,7 @@ def _wrap_deg(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
 
 
-def run_prompt(prompt: str, prompt_s: float, after_s: float, seed: int, forecast_from_robot: bool = True) -> dict:
+def run_prompt(prompt: str, prompt_s: float, after_s: float, seed: int, forecast_from_robot: bool = False) -> dict:
     """One fresh live session (the app's own, lockstep, the empty room): 2 s standing, `prompt`
     for prompt_s, "stand still" for after_s."""
     import torch
@@ -102,15 +102,15 @@ def main() -> None:
     parser.add_argument("--after-s", type=float, default=10.0, help="then 'stand still' this long")
     parser.add_argument("--seed", type=int, default=0, help="the engine's sampling seed")
     parser.add_argument("--out", type=Path, help="write the rows as JSON here")
-    parser.add_argument("--planned-past", action="store_true",
-                        help="the engine forecasts from the plans it gave, not from the robot's executed path "
-                             "(SessionConfig.forecast_from_robot off: the way it was)")
+    parser.add_argument("--robot-past", action="store_true",
+                        help="the engine forecasts from the robot's executed path (SessionConfig.forecast_from_robot), "
+                             "not from the plans it gave")
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     logging.disable(logging.WARNING)
     rows = []
     for prompt in args.prompts:
-        rows.append(run_prompt(prompt, args.prompt_s, args.after_s, args.seed, not args.planned_past))
+        rows.append(run_prompt(prompt, args.prompt_s, args.after_s, args.seed, args.robot_past))
         print(json.dumps(rows[-1]), flush=True)
     if args.out is not None:
         args.out.write_text(json.dumps(rows, indent=1))

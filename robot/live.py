@@ -19,9 +19,11 @@ counts the slowed ticks.
 Stepping (`LiveConfig.stepping`, on by default): when the reference's feet move
 `step_min_move_m` or turn `step_min_turn_deg` over the next `step_horizon_s`, the robot
 walks the way they go, from where it stands (re-anchored: it never chases where the
-reference is, and lags at most `max_lag_m` / `max_lag_turn_deg`), a walk of at most
-`walk_max_m` / `walk_max_turn_deg` at a time, from rest (`settle_s` standing still first
-when it is not), at its own pace. Walks are planned by placo in a process of its own
+reference is, and lags at most `max_lag_m` / `max_lag_turn_deg`; when the reference's
+world is tied to the robot's, `reference_to_sim`, it walks to where the reference will
+stand), a walk of at most `walk_max_m` / `walk_max_turn_deg` / `walk_max_steps` footsteps
+at a time, from rest (standing still first when it is not, longer the deeper its legs
+are bent), at its own pace (LIVE_STEPS: 0.1 m, 0.15 rad a step). Walks are planned by placo in a process of its own
 (robot.footwork: planning takes 0.1-0.6 s and holds the interpreter lock); at a walk's end
 the next is asked for if the reference still walks, else the robot follows the posture
 again, planted where it stands. `reference_lag_m` is how far the robot stands from where
@@ -137,6 +139,9 @@ class LiveConfig:
     kick_min_height_m: float = 0.10
     kick_min_s: float = 0.25
     kick_off_floor_m: float = 0.04
+    # a kick the reference makes while the robot walks toward it is swung when the walk ends, if it ends within
+    # this long of when the kick was seen ahead (the robot walks slower: the reference has kicked by then)
+    kick_pending_s: float = 8.0
     step_look_every_s: float = 0.5  # how often the planted robot looks whether the reference walks
     # the reference's frames the robot cannot do (a jump's flight, lying down, a run), which it stands in for
     stand_in_rules: StandInRules = StandInRules()
@@ -323,6 +328,7 @@ class LiveTracker:
         self._next_look_s = 0.0
         self.walks = 0  # walks stepped to their end
         self.kicks = 0  # kicks (free swings) swung to their end
+        self._pending_kick: tuple[str, np.ndarray, float] | None = None  # (side, path, when seen) seen while walking
         # how far the robot stands from where the reference, re-anchored on the robot (see _walk_goal), stands
         # now (m; 0 while no walk is under way), measured every LAG_EVERY_S
         self.reference_lag_m = 0.0
@@ -378,6 +384,7 @@ class LiveTracker:
         if self.planner is not None:
             self.planner.cancel()
         self._walk_anchor = None
+        self._pending_kick = None
         self.reference_lag_m = 0.0
         self._next_look_s = self.clock_s + self.config.ramp_in_s  # stepping waits for the ramp-in
         try:
@@ -507,6 +514,11 @@ class LiveTracker:
             return
         walk = self.follower.footwork
         if walk is not None and not walk.done:
+            if isinstance(walk.plan, SampledWalk) and t >= self._next_look_s:  # a kick the walk goes to: kept
+                self._next_look_s = t + self.config.step_look_every_s
+                swing = self._swing_ahead(joints_at, t)
+                if swing is not None:
+                    self._pending_kick = (*swing, t)
             return
         if walk is not None:  # a walk, a kick (or the settling before one) has just ended
             if isinstance(walk.plan, SwingPlan):
@@ -514,8 +526,15 @@ class LiveTracker:
             elif not isinstance(walk.plan, StandStill):
                 self.walks += 1
             goal = self._walk_goal(joints_at, t)
-            # a kick right after a walk or a settle (not after a kick: the reference's is done by then)
-            swing = self._swing_ahead(joints_at, t) if goal is None and not isinstance(walk.plan, SwingPlan) else None
+            # a kick right after a walk or a settle (not after a kick: the reference's is done by then): one ahead,
+            # or one the reference made while the robot walked to it (kick_pending_s at most ago)
+            swing = None
+            if goal is None and not isinstance(walk.plan, SwingPlan):
+                swing = self._swing_ahead(joints_at, t)
+                pending = self._pending_kick
+                if swing is None and pending is not None and t - pending[2] <= self.config.kick_pending_s:
+                    swing = pending[:2]
+            self._pending_kick = None
             if goal is not None:
                 self._request_walk(goal)
             elif swing is not None:

@@ -328,7 +328,7 @@ def test_the_plans_go_on_from_where_the_robot_walked_not_where_the_plan_did():
     from engine.scene import Scene
 
     session = LiveSession(InProcessModel(load_checkpoint(shipped_checkpoint_dir())),
-                          SessionConfig(lockstep=True, scene=Scene()))
+                          SessionConfig(lockstep=True, scene=Scene(), forecast_from_robot=True))
     try:
         session.start(threaded=False)
         assert session.handle("walk forward").ok

@@ -352,3 +352,28 @@ def test_in_one_world_the_robot_walks_to_where_the_reference_will_stand(sim, tra
     assert 0.5 * (left[0, 3] + right[0, 3]) - start_x == pytest.approx(0.6, abs=0.01)
     assert tracker._walk_anchor is None
     assert tracker._lag_m(lambda t_s: ahead, 0.0) == pytest.approx(2.0 - start_x + stand[[7, 8], 0].mean(), abs=0.05)
+
+
+def test_a_kick_the_reference_makes_while_the_robot_walks_to_it_is_swung_after_the_walk(sim, trackers):
+    """The reference steps 0.4 m forward (1-2 s), then kicks with its right foot (3.2-4.3 s): the
+    robot, slower, is still walking when the kick happens; it swings the kick once it gets there."""
+    pose, trans = sk.rest_pose_upright(1)
+    for shoulder, angle in ((SMPL_L_SHOULDER, -1.3), (SMPL_R_SHOULDER, 1.3)):
+        pose[0, shoulder] = [0, 0, angle]
+
+    def reference(t_s: float) -> np.ndarray:
+        moved = trans + np.array([[0.4 * float(np.clip(t_s - 1.0, 0, 1)), 0.0, 0.0]])
+        up = float(np.clip((t_s - 3.2) / 0.4, 0, 1)) * float(np.clip((4.3 - t_s) / 0.4, 0, 1))
+        kicked = pose.copy()
+        kicked[0, 2] = [-0.8 * up * up * (3 - 2 * up), 0.0, 0.0]
+        return sk.joints_from_pose(kicked, moved)[0]
+
+    tracker = trackers(sim)
+    tracker.reset(reference)
+    walked_at_kick = None
+    while tracker.clock_s < 14.0:
+        assert tracker.tick(reference).fell is None
+        if tracker.kicking and walked_at_kick is None:
+            walked_at_kick = tracker.walks
+    assert tracker.kicks == 1 and walked_at_kick is not None and walked_at_kick >= 1, (tracker.kicks, walked_at_kick)
+    assert sim.observe().base_pos_m[0] > 0.2 and tracker.falls == 0

@@ -1,5 +1,5 @@
 """Falls of the live robot, reproducibly: the live bench's prompt sequence (a new prompt
-every 5 s) through the app's own live session in the empty room, without the wall clock
+every 5 s) through the app's own live session in the empty room (or --room default), without the wall clock
 (lockstep: the model runs in this process, each re-plan is waited for), so the same run
 falls at the same moments. Prints each fall with the prompt it happened under and the
 controller's last message; a reproducer for the controller's work (issue 7).
@@ -32,6 +32,8 @@ def main() -> None:
     parser.add_argument("--step-turn-rad", type=float, help="the live steps' largest turn per step")
     parser.add_argument("--walk-max-m", type=float, help="the longest walk the live robot takes at a time")
     parser.add_argument("--seed", type=int, default=0, help="the engine's sampling seed")
+    parser.add_argument("--room", choices=("empty", "default"), default="empty",
+                        help="the empty room, or the app's default furnished one (table, chair, box, ball)")
     parser.add_argument("--robot-past", action="store_true",
                         help="the engine forecasts from the robot's executed path, not from the plans it gave")
     args = parser.parse_args()
@@ -51,6 +53,7 @@ def main() -> None:
     from engine.scene import Scene
     from engine.streaming import StreamConfig
     from robot.live import LiveConfig
+    from robot.world import default_scene
 
     prompts = {"bench": PROMPTS, "all": ALL_KINDS_PROMPTS}.get(args.prompts)
     if prompts is None:
@@ -67,7 +70,8 @@ def main() -> None:
           f"{'robot' + chr(39) + 's path' if args.robot_past else 'plans'}", flush=True)
     checkpoint = load_checkpoint(shipped_checkpoint_dir())
     session = LiveSession(InProcessModel(checkpoint, bf16=faster_precision(checkpoint).bf16),
-                          SessionConfig(lockstep=True, realtime=False, scene=Scene(), live=live, stream=StreamConfig(seed=args.seed),
+                          SessionConfig(lockstep=True, realtime=False, scene=default_scene() if args.room == "default" else Scene(),
+                                        live=live, stream=StreamConfig(seed=args.seed),
                                         forecast_from_robot=args.robot_past))
     session.start(threaded=False)
     tracker = session.tracker

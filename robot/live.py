@@ -142,6 +142,9 @@ class LiveConfig:
     # a kick the reference makes while the robot walks toward it is swung when the walk ends, if it ends within
     # this long of when the kick was seen ahead (the robot walks slower: the reference has kicked by then)
     kick_pending_s: float = 8.0
+    # walks stop where the feet's middle keeps this far from the circle round an object's footprint (a ball
+    # 0.41 m from the stance's middle is still within a 0.25 m kick's reach)
+    object_clearance_m: float = 0.3
     step_look_every_s: float = 0.5  # how often the planted robot looks whether the reference walks
     # the reference's frames the robot cannot do (a jump's flight, lying down, a run), which it stands in for
     stand_in_rules: StandInRules = StandInRules()
@@ -328,6 +331,7 @@ class LiveTracker:
         self._next_look_s = 0.0
         self.walks = 0  # walks stepped to their end
         self.kicks = 0  # kicks (free swings) swung to their end
+        self.blocked_by = ""  # the object the last walk stopped short of ("" when the way was clear)
         self._pending_kick: tuple[str, np.ndarray, float] | None = None  # (side, path, when seen) seen while walking
         # how far the robot stands from where the reference, re-anchored on the robot (see _walk_goal), stands
         # now (m; 0 while no walk is under way), measured every LAG_EVERY_S
@@ -695,9 +699,11 @@ class LiveTracker:
             self._walk_anchor = (ref_ahead, floor_compose(robot, (dx, dy, dyaw)))
         return self._goal_stances(robot, dx, dy, dyaw)
 
-    def _goal_stances(self, robot: Stance, dx: float, dy: float, dyaw: float) -> tuple[np.ndarray, np.ndarray]:
+    def _goal_stances(self, robot: Stance, dx: float, dy: float,
+                      dyaw: float) -> tuple[np.ndarray, np.ndarray] | None:
         """The (left, right) sole poses of a walk from `robot` toward (dx, dy, dyaw) seen from it,
-        cut to walk_max_m, walk_max_turn_deg and walk_max_steps, the feet as far apart as now."""
+        cut to walk_max_m, walk_max_turn_deg and walk_max_steps and short of the room's objects
+        (_clear_way), the feet as far apart as now; None when an object leaves nothing to step."""
         c = self.config
         limit = math.radians(c.walk_max_turn_deg)
         dyaw = float(np.clip(dyaw, -limit, limit))
@@ -707,6 +713,9 @@ class LiveTracker:
         step_scale = min(1.0, c.walk_max_steps / max(needed, 1e-9))
         scale = min(step_scale, c.walk_max_m / max(math.hypot(dx, dy), 1e-9))
         x, y, yaw = floor_compose(robot, (dx * scale, dy * scale, dyaw * step_scale))
+        x, y = self._clear_way(robot, x, y)
+        if _small(floor_relative(robot, (x, y, yaw)), c):
+            return None
         left, right = (flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
         spacing = float(np.linalg.norm(left[:2, 3] - right[:2, 3]))
         R_goal = rot.rotation_about_z(yaw)
@@ -717,6 +726,40 @@ class LiveTracker:
             T[:2, 3] = np.array([x, y]) + R_goal[:2, :2] @ np.array([0.0, side_sign * spacing / 2])
             goal.append(T)
         return goal[0], goal[1]
+
+    def _clear_way(self, robot: Stance, x: float, y: float) -> tuple[float, float]:
+        """The walk's goal (x, y) pulled back along the straight way from the robot's stance to
+        where the feet keep object_clearance_m from every object of the room (the circle round
+        its footprint; one the robot already stands nearer to may be walked away from, not
+        toward). The footstep planner knows no obstacles: walked into, the ball tripped the
+        robot (bench/live_falls.py --room default)."""
+        objects = self._object_circles()
+        if not objects:
+            return x, y
+        start = np.array(robot[:2])
+        way = np.array([x, y]) - start
+        n = max(1, int(math.ceil(float(np.linalg.norm(way)) / 0.02)))
+        last_clear = start
+        for k in range(1, n + 1):
+            point = start + way * (k / n)
+            for name, centre, radius in objects:
+                distance = float(np.linalg.norm(point - centre))
+                if (distance < radius + self.config.object_clearance_m
+                        and distance < float(np.linalg.norm(start - centre)) - 1e-9):
+                    if self.blocked_by != name:
+                        log.info("live: the way is blocked by %s: the walk stops %.2f m short", name,
+                                 float(np.linalg.norm(np.array([x, y]) - last_clear)))
+                    self.blocked_by = name
+                    return float(last_clear[0]), float(last_clear[1])
+            last_clear = point
+        self.blocked_by = ""
+        return x, y
+
+    def _object_circles(self) -> list[tuple[str, np.ndarray, float]]:
+        """(name, centre xy m, radius m) of each object of the room, where it is now."""
+        poses = self.sim.object_poses()
+        return [(name, np.asarray(poses[name][:2], float), 0.5 * math.hypot(obj.size[0], obj.size[1]))
+                for name, obj in zip(self.sim.object_names, self.sim.scene.objects)]
 
     def _lag_m(self, joints_at: Callable[[float], np.ndarray], t: float) -> float:
         """The robot's stance's distance from the reference's now: in one world (reference_to_sim),

@@ -377,3 +377,30 @@ def test_a_kick_the_reference_makes_while_the_robot_walks_to_it_is_swung_after_t
             walked_at_kick = tracker.walks
     assert tracker.kicks == 1 and walked_at_kick is not None and walked_at_kick >= 1, (tracker.kicks, walked_at_kick)
     assert sim.observe().base_pos_m[0] > 0.2 and tracker.falls == 0
+
+
+def test_a_walk_stops_short_of_an_object_in_the_way():
+    """A box 1 m ahead, the reference 3 m ahead: the walk ends with the feet's middle 0.3 m
+    (object_clearance_m) clear of the circle round the box's footprint, and says what blocked it;
+    a box 0.75 m ahead leaves nothing to step."""
+    from engine.data.clip import SceneObject
+    from engine.scene import Scene
+
+    stand = _standing()
+    far = stand + np.array([3.0, 0.0, 0.0])
+    for box_x, expect_walk in ((1.0, True), (0.75, False)):
+        box = SceneObject("box", (box_x, 0.0, 0.175), size=(0.4, 0.35, 0.35))
+        sim = SimulatedG1(Scene(objects=(box,)), realtime=False)
+        tracker = LiveTracker(sim, config=LiveConfig(stepping=False))  # the goal only: no planner needed
+        try:
+            tracker.reset(lambda t_s: stand)
+            goal = tracker._walk_goal(lambda t_s: stand if t_s < 0.5 else far, 0.0)
+            radius = 0.5 * np.hypot(0.4, 0.35)
+            if expect_walk:
+                mid_x = 0.5 * (goal[0][0, 3] + goal[1][0, 3])
+                assert box_x - radius - 0.3 - 0.03 <= mid_x <= box_x - radius - 0.3 + 1e-6, mid_x
+            else:
+                assert goal is None
+            assert tracker.blocked_by == "obj0_box"
+        finally:
+            sim.close()

@@ -414,6 +414,8 @@ class LiveSession:
             parts.append(f"{tracker.reference_lag_m:.2f} m behind the reference")
         if tracker.stand_in:
             parts.append(f"stand-in: the robot {STAND_INS[tracker.stand_in]}")
+        if tracker.blocked_by:
+            parts.append(f"the way is blocked by {tracker.blocked_by}")
         if s.errors:
             parts.append(f"errors {s.errors}")
         if self.recorder is not None:

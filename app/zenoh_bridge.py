@@ -478,6 +478,7 @@ class ZenohBridge:
                    "kicking": self.session.tracker.kicking, "kicks": self.session.tracker.kicks,
                    "reference_lag_m": round(self.session.tracker.reference_lag_m, 3),
                    "stand_in": self.session.tracker.stand_in or None,
+                   "blocked_by": self.session.tracker.blocked_by or None,
                    "dropped": {key: n for key, n in self.dropped.items() if n}}
         if request_id is not None:
             payload["id"] = request_id

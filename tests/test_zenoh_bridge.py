@@ -199,6 +199,7 @@ def test_a_second_process_prompts_the_session_over_zenoh(tmp_path):
         assert "re-planning now" in answered[0]["answer"]
         assert answered[0]["stepping"] is False and answered[0]["walks"] == 0  # raising the hands: no walk
         assert answered[0]["stand_in"] is None and answered[0]["reference_lag_m"] == 0.0
+        assert answered[0]["kicking"] is False and answered[0]["blocked_by"] is None
         motion = seen["motion"][0]  # the plan answering the prompt, as it went out
         joints = np.array(motion["joints_m"])
         assert joints.shape == (motion["n_frames"], 24, 3) and motion["fps"] == 30.0 and motion["task"] == "gen"

@@ -41,6 +41,7 @@ from engine.motion import FloorPose, body_root, floor_compose, floor_relative
 from engine.scene import Scene
 from engine.streaming import MODES, StreamConfig, StreamError, StreamingEngine
 from robot.live import LiveConfig, LiveTracker
+from robot.retarget import yaw_of
 from robot.sim import SimulatedG1
 from robot.stand_in import STAND_INS
 from robot.world import default_scene
@@ -498,7 +499,7 @@ class LiveSession:
         """(x m, y m, heading rad) of the robot's pelvis in the simulator's world."""
         state = self.sim.observe()
         R = np.asarray(rot.quat_wxyz_to_matrix(np.asarray(state.base_quat_wxyz, np.float64)))
-        return float(state.base_pos_m[0]), float(state.base_pos_m[1]), float(math.atan2(R[1, 0], R[0, 0]))
+        return float(state.base_pos_m[0]), float(state.base_pos_m[1]), yaw_of(R)
 
     def _tie_root(self, t_s: float) -> None:
         """Tie the engine's world to the simulator's where the plan's body and the robot stand now;

@@ -623,17 +623,20 @@ class LiveTracker:
         """How long the robot takes to stand still before a walk: settle_s, longer the further its
         legs and waist are from the stand pose (settle_s per settle_tolerance_rad, at most 3 x: risen from a
         deep squat in 0.8 s, the robot's CoM went 14 cm back over its heels and it fell)."""
-        state = self.sim.observe()
-        off = np.abs(np.asarray(state.joint_pos_rad, float) - self.controller.stand_joint_pos_rad)[LOWER_BODY].max()
-        return self.config.settle_s * min(3.0, max(1.0, float(off) / self.config.settle_tolerance_rad))
+        off = self._legs_off_stand_rad(self.sim.observe())
+        return self.config.settle_s * min(3.0, max(1.0, off / self.config.settle_tolerance_rad))
 
     def _at_rest(self) -> bool:
         """The robot's legs and waist are near the stand pose, its pelvis nearly still: a walk or
         a kick can start (the arms go to the stand pose over the walk's first walk_blend_s)."""
         state = self.sim.observe()
-        off = np.abs(np.asarray(state.joint_pos_rad, float) - self.controller.stand_joint_pos_rad)[LOWER_BODY].max()
-        return (off < self.config.settle_tolerance_rad
+        return (self._legs_off_stand_rad(state) < self.config.settle_tolerance_rad
                 and float(np.linalg.norm(state.base_lin_vel_m_s[:2])) < self.config.settle_speed_m_s)
+
+    def _legs_off_stand_rad(self, state) -> float:
+        """The largest angle of a leg or waist joint from the stand pose (rad)."""
+        off = np.abs(np.asarray(state.joint_pos_rad, float) - self.controller.stand_joint_pos_rad)
+        return float(off[LOWER_BODY].max())
 
     def _replant(self, joints_at: Callable[[float], np.ndarray], t: float) -> None:
         """Follow the reference's posture again with the feet where they stand, ramping in
@@ -679,7 +682,7 @@ class LiveTracker:
             dx, dy, dyaw = floor_relative(robot, self.reference_to_sim(ref_ahead))
             if _small((dx, dy, dyaw), c):
                 return None
-            lag = max(math.hypot(dx, dy) / c.max_lag_m, abs(dyaw) / math.radians(c.max_lag_turn_deg))
+            lag = self._lag_ratio(dx, dy, dyaw)
             if lag > 1.0:
                 dx, dy, dyaw = dx / lag, dy / lag, dyaw / lag
             return self._goal_stances(robot, dx, dy, dyaw)
@@ -693,11 +696,16 @@ class LiveTracker:
         if _small((dx, dy, dyaw), c):
             self._walk_anchor = None
             return None
-        lag = max(math.hypot(dx, dy) / c.max_lag_m, abs(dyaw) / math.radians(c.max_lag_turn_deg))
+        lag = self._lag_ratio(dx, dy, dyaw)
         if lag > 1.0:  # too far behind: the robot is not to catch up, only to go on; the anchor slides
             dx, dy, dyaw = dx / lag, dy / lag, dyaw / lag
             self._walk_anchor = (ref_ahead, floor_compose(robot, (dx, dy, dyaw)))
         return self._goal_stances(robot, dx, dy, dyaw)
+
+    def _lag_ratio(self, dx: float, dy: float, dyaw: float) -> float:
+        """How far behind (dx, dy, dyaw) puts the robot, as a share of max_lag_m / max_lag_turn_deg."""
+        c = self.config
+        return max(math.hypot(dx, dy) / c.max_lag_m, abs(dyaw) / math.radians(c.max_lag_turn_deg))
 
     def _goal_stances(self, robot: Stance, dx: float, dy: float,
                       dyaw: float) -> tuple[np.ndarray, np.ndarray] | None:

@@ -100,6 +100,7 @@ def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print, sessio
         "live_prompts": float(len(prompt_latency)),
         "live_prompt_kinds": float(len(set(prompts[:k]))),
         "live_walks": float(session.tracker.walks),
+        "live_chained_walks": float(session.tracker.chained_walks),
         "live_kicks": float(session.tracker.kicks),
         "live_prompt_to_motion_median_ms": 1e3 * float(np.median(prompt_latency)) if prompt_latency else float("nan"),
         "live_prompt_to_motion_max_ms": 1e3 * float(np.max(prompt_latency)) if prompt_latency else float("nan"),

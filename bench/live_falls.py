@@ -95,7 +95,8 @@ def main() -> None:
         session.close()
     stats = tracker.controller.stats
     print(f"{args.duration:g} s: {tracker.falls} falls, {stats.qp_failures} failed QP solves, "
-          f"{tracker.speed_limited_ticks} speed-limited ticks of {stats.ticks}, {tracker.walks} walks stepped, "
+          f"{tracker.speed_limited_ticks} speed-limited ticks of {stats.ticks}, {tracker.walks} walks stepped "
+          f"({tracker.chained_walks} stepped on from the last), "
           f"stand-ins {tracker.stand_ins or 'none'}")
 
 

@@ -92,7 +92,7 @@ def run_prompt(prompt: str, prompt_s: float, after_s: float, seed: int, forecast
             "robot_travel_m": round(float(np.linalg.norm(rob1 - rob0)), 3),
             "robot_travel_after_m": round(float(np.linalg.norm(rob2 - rob0)), 3),
             "robot_yaw_deg": round(turned1 - turned0, 1), "robot_yaw_after_deg": round(turned2 - turned0, 1),
-            "walks": tracker.walks, "falls": tracker.falls}
+            "walks": tracker.walks, "chained_walks": tracker.chained_walks, "falls": tracker.falls}
 
 
 def main() -> None:

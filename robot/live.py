@@ -23,10 +23,12 @@ reference is, and lags at most `max_lag_m` / `max_lag_turn_deg`; when the refere
 world is tied to the robot's, `reference_to_sim`, it walks to where the reference will
 stand), a walk of at most `walk_max_m` / `walk_max_turn_deg` / `walk_max_steps` footsteps
 at a time, from rest (standing still first when it is not, longer the deeper its legs
-are bent), at its own pace (LIVE_STEPS: 0.1 m, 0.15 rad a step). Walks are planned by placo in a process of its own
-(robot.footwork: planning takes 0.1-0.6 s and holds the interpreter lock); at a walk's end
-the next is asked for if the reference still walks, else the robot follows the posture
-again, planted where it stands. `reference_lag_m` is how far the robot stands from where
+are bent), at its own pace (LIVE_STEPS: 0.2 m, 0.35 rad a step). Walks are planned by placo in a process of its own
+(robot.footwork: planning takes 0.1-0.6 s and holds the interpreter lock). Walks chain:
+`chain_ahead_s` before a walk ends the next is planned from where it leaves the feet, and
+stepped on at once if they landed there (`chained_walks`); otherwise, at a walk's end, the
+next is asked for if the reference still walks, else the robot follows the posture again,
+planted where it stands. `reference_lag_m` is how far the robot stands from where
 the re-anchored reference stands now. Kicks: when, planted, the reference swings one foot
 up (a kick, a lift) within the next `kick_horizon_s`, the robot shifts its balance onto
 the other foot and swings that one along the reference's path fitted into what it holds
@@ -64,6 +66,7 @@ import numpy as np
 from engine import rotations as rot
 from engine.errors import EgoPriMoError
 from engine.motion import FloorPose, floor_compose, floor_relative
+from engine.scene import WALL_NAMES
 from robot.control import SOLE_FRAMES, FallEvent, WholeBodyController, flatten_sole
 from robot.follower import LOWER_BODY, FollowConfig, FollowTarget, ReferenceFollower
 from robot.footwork import FootworkPlanner, SampledWalk, StandStill
@@ -81,11 +84,13 @@ REFERENCE_FAILURES = (EgoPriMoError, ValueError, FloatingPointError)
 log = logging.getLogger(__name__)
 
 REFERENCE_FPS = 30.0
-# the live robot's steps: StepConfig's (0.1 m, 0.15 rad). walk_motion tracked offline held longer ones (0.17 m forward,
-# 0.35 rad turns), but live, among 13 kinds of prompt over 150 s (bench/live_falls.py --prompts all), 0.15 m / 0.25 rad
-# steps fell 4 times and 0.12 m / 0.2 rad 3 times, these once, all while stepping. A live walk may end 8 cm short of
+# the live robot's steps: 0.2 m forward, 0.08 m back or sideways, 0.35 rad turns, 0.4 s on one foot. With the walking
+# capture-point gain at 6 (ControllerConfig.step_dcm_gain_1_s) these held in all 9 of bench/gait_sweep.py's walks
+# (forward 2.5 m, back 1 m, turns of +-90 deg, walk-and-turn, side and diagonal walks of 0.5-0.8 m; 0.1 m / 0.5 s
+# steps, StepConfig's, took twice as long); 0.25 m, or 0.35 s on one foot, fell. A live walk may end 8 cm short of
 # its goal: the next one starts from where it ends
-LIVE_STEPS = StepConfig(reach_tolerance_m=0.08)
+LIVE_STEPS = StepConfig(max_step_forward_m=0.20, max_step_backward_m=0.08, max_step_side_m=0.08, max_turn_rad=0.35,
+                        single_support_s=0.4, reach_tolerance_m=0.08)
 KICK_SET_OFF_SPEED_M_S = 0.1  # a kick's path starts where the swinging foot moved slower than this
 LAG_EVERY_S = 0.1  # how often the robot's lag behind the reference is measured
 SOLVE_TIMES_KEPT = 2500  # the controller's QP solve times kept (10 s at 250 Hz)
@@ -110,8 +115,8 @@ class LiveConfig:
     # shuffles them 0.1-0.2 m and 3-7 deg over 2 s; a walk moves them 1-3 m, a turn 40-90 deg)
     step_min_move_m: float = 0.3
     step_min_turn_deg: float = 20.0  # ... this over the horizon: no walk
-    walk_max_m: float = 0.8
-    walk_max_turn_deg: float = 45.0
+    walk_max_m: float = 1.2
+    walk_max_turn_deg: float = 90.0
     # ... and at most this many footsteps at the step limits (a side step of 0.8 m is 16: the longest walks, planned
     # once from rest, fell late in them, 15 s in, where the feet had landed off the plan step after step)
     walk_max_steps: int = 6
@@ -120,6 +125,12 @@ class LiveConfig:
     max_lag_m: float = 1.2
     max_lag_turn_deg: float = 90.0
     step_config: StepConfig = LIVE_STEPS
+    # walks chain: this long before a walk ends, the next is planned from where it leaves the feet, and stepped at
+    # once at its end if the feet landed within chain_tolerance_m / chain_tolerance_deg of there (else it is planned
+    # afresh from where they are); 0: each walk is planned once the last has ended, the robot standing meanwhile
+    chain_ahead_s: float = 1.5
+    chain_tolerance_m: float = 0.05
+    chain_tolerance_deg: float = 10.0
     # a walk starts from rest: a robot further than settle_tolerance_rad from the stand pose (a leg or waist joint) or whose
     # pelvis moves faster than settle_speed_m_s first stands still for settle_s, legs and arms to the stand pose
     settle_tolerance_rad: float = 0.3
@@ -139,12 +150,19 @@ class LiveConfig:
     kick_min_height_m: float = 0.10
     kick_min_s: float = 0.25
     kick_off_floor_m: float = 0.04
+    # a swing that lands further than this from where the foot set off is a walk's step, not a kick (the model's
+    # "walk forward" lifts a foot 0.1 m for 0.3 s now and then; swung as a kick at the walk's end, the robot fell
+    # twice in 300 s of prompts, bench/live_falls.py --prompts all)
+    kick_max_stride_m: float = 0.35
     # a kick the reference makes while the robot walks toward it is swung when the walk ends, if it ends within
     # this long of when the kick was seen ahead (the robot walks slower: the reference has kicked by then)
     kick_pending_s: float = 8.0
     # walks stop where the feet's middle keeps this far from the circle round an object's footprint (a ball
     # 0.41 m from the stance's middle is still within a 0.25 m kick's reach)
     object_clearance_m: float = 0.3
+    # ... and this far inside the room's walls (a walk straight at a wall stubbed the swinging toe on it, 4 m out,
+    # and the robot fell backwards)
+    wall_clearance_m: float = 0.4
     step_look_every_s: float = 0.5  # how often the planted robot looks whether the reference walks
     # the reference's frames the robot cannot do (a jump's flight, lying down, a run), which it stands in for
     stand_in_rules: StandInRules = StandInRules()
@@ -339,6 +357,10 @@ class LiveTracker:
         self._next_lag_s = 0.0
         self.stand_ins: dict[str, int] = {}  # kind (robot.stand_in) -> times the robot began to stand in for one
         self.walk_error = ""  # why the last walk could not be planned ("" if it could)
+        self.chained_walks = 0  # walks stepped straight on from the last one's end (LiveConfig.chain_ahead_s)
+        self._chain: tuple[int, object] | None = None  # (ticket, the walk it was asked from) of the next walk asked for
+        self._next_walk: tuple[object, SampledWalk] | None = None  # (the walk it follows, the next walk), planned
+        self._chain_looked = None  # the walk whose next was last looked for
 
     @property
     def stepping(self) -> bool:
@@ -387,6 +409,7 @@ class LiveTracker:
         self.held_reason = ""
         if self.planner is not None:
             self.planner.cancel()
+        self._chain = self._next_walk = None
         self._walk_anchor = None
         self._pending_kick = None
         self.reference_lag_m = 0.0
@@ -491,8 +514,7 @@ class LiveTracker:
 
     def _stance_heading(self) -> float:
         """The way the robot's soles point (rad about z; the circular mean of both), as last measured."""
-        yaws = [yaw_of(self.controller.robot.get_T_world_frame(f)[:3, :3]) for f in SOLE_FRAMES]
-        return float(math.atan2(sum(map(math.sin, yaws)), sum(map(math.cos, yaws))))
+        return _mean_heading(*(self.controller.robot.get_T_world_frame(f) for f in SOLE_FRAMES))
 
     # -- stepping
     def _footwork(self, joints_at: Callable[[float], np.ndarray], t: float) -> None:
@@ -502,6 +524,14 @@ class LiveTracker:
         reference still walks, standing (legs at the stand pose) until it comes, and is
         planted again (following the reference's posture) once it stands."""
         answer = self.planner.poll()
+        if answer is not None and self._chain is not None and answer[0] == self._chain[0]:
+            after, walk = self._chain[1], answer[1]
+            self._chain = None
+            if isinstance(walk, SampledWalk):
+                self._next_walk = (after, walk)
+            else:
+                log.info("live: the next walk could not be planned ahead: %s", walk)
+            return
         if answer is not None:
             _, walk = answer
             if isinstance(walk, SampledWalk):
@@ -523,12 +553,16 @@ class LiveTracker:
                 swing = self._swing_ahead(joints_at, t)
                 if swing is not None:
                     self._pending_kick = (*swing, t)
+                self._keep_anchor(joints_at, walk, t)
+            self._chain_ahead(joints_at, walk, t)
             return
         if walk is not None:  # a walk, a kick (or the settling before one) has just ended
             if isinstance(walk.plan, SwingPlan):
                 self.kicks += 1
             elif not isinstance(walk.plan, StandStill):
                 self.walks += 1
+            if self._step_on(walk, t):
+                return
             goal = self._walk_goal(joints_at, t)
             # a kick right after a walk or a settle (not after a kick: the reference's is done by then): one ahead,
             # or one the reference made while the robot walked to it (kick_pending_s at most ago)
@@ -562,6 +596,47 @@ class LiveTracker:
         else:
             self._start_swing(*swing, t)
 
+    def _chain_ahead(self, joints_at: Callable[[float], np.ndarray], walk, t: float) -> None:
+        """Ask for the next walk from where this one leaves the feet, chain_ahead_s before it ends
+        (once per walk; none while a kick waits for the walk's end, or when the reference has
+        nowhere further to go)."""
+        c = self.config
+        if (c.chain_ahead_s <= 0 or not isinstance(walk.plan, SampledWalk) or self._pending_kick is not None
+                or self._chain is not None or self._chain_looked is walk):
+            return
+        left_s = walk.offset_s + walk.plan.duration_s - (t - self.follower.started_s)
+        if left_s > c.chain_ahead_s:
+            return
+        self._chain_looked = walk
+        left, right = walk.plan.end_soles()
+        mid = 0.5 * (left[:2, 3] + right[:2, 3])
+        end = (float(mid[0]), float(mid[1]), _mean_heading(left, right))
+        goal = self._walk_goal(joints_at, t, robot=end, soles=(left, right), ahead_s=left_s)
+        if goal is None:
+            return
+        com = np.array([mid[0], mid[1], self.controller.robot.com_world()[2]])
+        self._chain = (self.planner.request(left, right, com, goal), walk)
+
+    def _step_on(self, walk, t: float) -> bool:
+        """At a walk's end, step the next walk planned ahead from there (_chain_ahead) if the feet
+        landed close enough to where it starts; True if it was."""
+        chained, self._next_walk = self._next_walk, None
+        if chained is None or chained[0] is not walk:
+            return False
+        c = self.config
+        planned = walk.plan.end_soles()
+        for f, T_planned in zip(SOLE_FRAMES, planned):
+            T = flatten_sole(self.controller.robot.get_T_world_frame(f))
+            off_deg = math.degrees(abs(_wrap(yaw_of(T[:3, :3]) - yaw_of(T_planned[:3, :3]))))
+            if float(np.linalg.norm(T[:2, 3] - T_planned[:2, 3])) > c.chain_tolerance_m or off_deg > c.chain_tolerance_deg:
+                log.info("live: the feet landed off the walk's end; the next walk is planned from where they are")
+                return False
+        self.chained_walks += 1
+        self.follower.walk(chained[1], t)
+        log.info("live: stepping on, a walk of %d steps (%.1f s) from t=%.2f s", chained[1].n_steps,
+                 chained[1].duration_s, t)
+        return True
+
     def _swing_ahead(self, joints_at: Callable[[float], np.ndarray], t: float) -> tuple[str, np.ndarray] | None:
         """A kick (or a lift of one foot) in the reference over the next kick_horizon_s: one
         foot rising kick_min_height_m or more above where it stands, from a frame after now
@@ -593,6 +668,11 @@ class LiveTracker:
                 start -= 1
             T_stand = _smpl_sole(*frames[start], 1 - i)
             path = np.array([np.linalg.inv(T_stand) @ _smpl_sole(*frames[k], i) for k in range(start, land + 1)])
+            stride_m = float(np.linalg.norm(path[-1, :2, 3] - path[0, :2, 3]))
+            if stride_m > c.kick_max_stride_m:
+                log.debug("live: the %s foot's swing lands %.2f m from where it set off: a step, not a kick",
+                          side, stride_m)
+                continue
             return side, path
         return None
 
@@ -652,8 +732,12 @@ class LiveTracker:
         soles = [flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES]
         self.planner.request(soles[0], soles[1], self.controller.robot.com_world(), goal)
 
-    def _walk_goal(self, joints_at: Callable[[float], np.ndarray], t: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """The stance to walk to next, or None when there is nothing to step.
+    def _walk_goal(self, joints_at: Callable[[float], np.ndarray], t: float, robot: Stance | None = None,
+                   soles: tuple[np.ndarray, np.ndarray] | None = None,
+                   ahead_s: float = 0.0) -> tuple[np.ndarray, np.ndarray] | None:
+        """The stance to walk to next, or None when there is nothing to step. robot / soles:
+        the stance (and the (left, right) soles) to walk from (default: where the robot's feet
+        are); ahead_s: how long from t the walk starts (a walk asked for ahead, _chain_ahead).
 
         The robot goes the way the reference's feet go, at its own pace, re-anchored on
         where it stands: when the planted robot sees the reference's feet move or turn over
@@ -669,7 +753,7 @@ class LiveTracker:
         c = self.config
         try:
             now, ahead = (_checked_about_pelvis(joints_at(time_s), _frame_at(time_s))
-                          for time_s in (t, t + c.step_horizon_s))
+                          for time_s in (t + ahead_s, t + ahead_s + c.step_horizon_s))
         except RetargetInputError as error:  # the follower replaces such frames; no walk is planned from them
             self.walk_error = f"no walk from a refused reference: {error}"
             log.warning("live: %s", self.walk_error)
@@ -677,7 +761,7 @@ class LiveTracker:
         if c.stand_in_rules.kind(now[0]) or c.stand_in_rules.kind(ahead[0]):
             return None  # a jump's flight or a body on the floor: its feet say nothing about where to walk
         ref_now, ref_ahead = _stance(*now), _stance(*ahead)
-        robot = self._robot_stance()
+        robot = self._robot_stance() if robot is None else robot
         if self.reference_to_sim is not None:  # one world: the robot goes where the reference will stand
             dx, dy, dyaw = floor_relative(robot, self.reference_to_sim(ref_ahead))
             if _small((dx, dy, dyaw), c):
@@ -685,30 +769,54 @@ class LiveTracker:
             lag = self._lag_ratio(dx, dy, dyaw)
             if lag > 1.0:
                 dx, dy, dyaw = dx / lag, dy / lag, dyaw / lag
-            return self._goal_stances(robot, dx, dy, dyaw)
+            return self._goal_stances(robot, dx, dy, dyaw, soles)
         if self._walk_anchor is None:
             if _small(floor_relative(ref_now, ref_ahead), c):
                 return None
             self._walk_anchor = (ref_now, robot)
-        ref0, robot0 = self._walk_anchor
-        target = floor_compose(robot0, floor_relative(ref0, ref_ahead))
-        dx, dy, dyaw = floor_relative(robot, target)
+        dx, dy, dyaw = self._follow_anchor(ref_ahead, robot)
         if _small((dx, dy, dyaw), c):
             self._walk_anchor = None
             return None
+        return self._goal_stances(robot, dx, dy, dyaw, soles)
+
+    def _follow_anchor(self, ref: Stance, robot: Stance) -> tuple[float, float, float]:
+        """Where the anchor puts the reference's stance `ref`, seen from the robot's stance `robot`
+        (dx m, dy m, dyaw rad), at most max_lag_m / max_lag_turn_deg away: too far behind, the
+        robot is not to catch up, only to go on, and the anchor slides."""
+        ref0, robot0 = self._walk_anchor
+        dx, dy, dyaw = floor_relative(robot, floor_compose(robot0, floor_relative(ref0, ref)))
         lag = self._lag_ratio(dx, dy, dyaw)
-        if lag > 1.0:  # too far behind: the robot is not to catch up, only to go on; the anchor slides
+        if lag > 1.0:
             dx, dy, dyaw = dx / lag, dy / lag, dyaw / lag
-            self._walk_anchor = (ref_ahead, floor_compose(robot, (dx, dy, dyaw)))
-        return self._goal_stances(robot, dx, dy, dyaw)
+            self._walk_anchor = (ref, floor_compose(robot, (dx, dy, dyaw)))
+        return dx, dy, dyaw
+
+    def _keep_anchor(self, joints_at: Callable[[float], np.ndarray], walk, t: float) -> None:
+        """While a walk is stepped, the lag is held to max_lag_m / max_lag_turn_deg from where the
+        walk leaves the feet (_follow_anchor), look by look: held only between walks, the model's
+        "turn left" (40 deg/s) had gone on 184 deg past the robot by a 6.5 s walk's end, which
+        read as 176 deg to the right, and the robot turned back 117 deg."""
+        if self._walk_anchor is None or self.reference_to_sim is not None:
+            return
+        time_s = t + self.config.step_horizon_s
+        try:
+            ahead = _checked_about_pelvis(joints_at(time_s), _frame_at(time_s))
+        except RetargetInputError:
+            return
+        if self.config.stand_in_rules.kind(ahead[0]):
+            return
+        left, right = walk.plan.end_soles()
+        mid = 0.5 * (left[:2, 3] + right[:2, 3])
+        self._follow_anchor(_stance(*ahead), (float(mid[0]), float(mid[1]), _mean_heading(left, right)))
 
     def _lag_ratio(self, dx: float, dy: float, dyaw: float) -> float:
         """How far behind (dx, dy, dyaw) puts the robot, as a share of max_lag_m / max_lag_turn_deg."""
         c = self.config
         return max(math.hypot(dx, dy) / c.max_lag_m, abs(dyaw) / math.radians(c.max_lag_turn_deg))
 
-    def _goal_stances(self, robot: Stance, dx: float, dy: float,
-                      dyaw: float) -> tuple[np.ndarray, np.ndarray] | None:
+    def _goal_stances(self, robot: Stance, dx: float, dy: float, dyaw: float,
+                      soles: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
         """The (left, right) sole poses of a walk from `robot` toward (dx, dy, dyaw) seen from it,
         cut to walk_max_m, walk_max_turn_deg and walk_max_steps and short of the room's objects
         (_clear_way), the feet as far apart as now; None when an object leaves nothing to step."""
@@ -724,7 +832,7 @@ class LiveTracker:
         x, y = self._clear_way(robot, x, y)
         if _small(floor_relative(robot, (x, y, yaw)), c):
             return None
-        left, right = (flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
+        left, right = soles or (flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
         spacing = float(np.linalg.norm(left[:2, 3] - right[:2, 3]))
         R_goal = rot.rotation_about_z(yaw)
         goal = []
@@ -738,27 +846,32 @@ class LiveTracker:
     def _clear_way(self, robot: Stance, x: float, y: float) -> tuple[float, float]:
         """The walk's goal (x, y) pulled back along the straight way from the robot's stance to
         where the feet keep object_clearance_m from every object of the room (the circle round
-        its footprint; one the robot already stands nearer to may be walked away from, not
-        toward). The footstep planner knows no obstacles: walked into, the ball tripped the
-        robot (bench/live_falls.py --room default)."""
+        its footprint) and wall_clearance_m inside its walls; an object or a wall the robot
+        already stands nearer to may be walked away from, not toward. The footstep planner knows
+        no obstacles: walked into, the ball tripped the robot (bench/live_falls.py --room
+        default), and so did a wall. `blocked_by` names what stopped the walk."""
         objects = self._object_circles()
-        if not objects:
-            return x, y
+        room = self.sim.scene.room
         start = np.array(robot[:2])
         way = np.array([x, y]) - start
         n = max(1, int(math.ceil(float(np.linalg.norm(way)) / 0.02)))
         last_clear = start
         for k in range(1, n + 1):
             point = start + way * (k / n)
-            for name, centre, radius in objects:
-                distance = float(np.linalg.norm(point - centre))
-                if (distance < radius + self.config.object_clearance_m
-                        and distance < float(np.linalg.norm(start - centre)) - 1e-9):
-                    if self.blocked_by != name:
-                        log.info("live: the way is blocked by %s: the walk stops %.2f m short", name,
-                                 float(np.linalg.norm(np.array([x, y]) - last_clear)))
-                    self.blocked_by = name
-                    return float(last_clear[0]), float(last_clear[1])
+            blocked = next((name for name, centre, radius in objects
+                            if float(np.linalg.norm(point - centre)) < radius + self.config.object_clearance_m
+                            and float(np.linalg.norm(point - centre)) < float(np.linalg.norm(start - centre)) - 1e-9),
+                           None)
+            if blocked is None and not room.contains_xy(point, self.config.wall_clearance_m):
+                wall = _nearest_wall(room, point)
+                if _wall_gap_m(room, point, wall) < _wall_gap_m(room, start, wall) - 1e-9:
+                    blocked = wall
+            if blocked is not None:
+                if self.blocked_by != blocked:
+                    log.info("live: the way is blocked by %s: the walk stops %.2f m short", blocked,
+                             float(np.linalg.norm(np.array([x, y]) - last_clear)))
+                self.blocked_by = blocked
+                return float(last_clear[0]), float(last_clear[1])
             last_clear = point
         self.blocked_by = ""
         return x, y
@@ -794,6 +907,28 @@ class LiveTracker:
 
 
 Stance = FloorPose  # (x m, y m, heading rad) on the floor
+
+
+def _wall_gap_m(room, xy: np.ndarray, wall: str) -> float:
+    """How far xy (2,) is inside `wall` (engine.scene.WALL_NAMES: wall_px, wall_nx, wall_py, wall_ny), m."""
+    axis = 0 if wall in ("wall_px", "wall_nx") else 1
+    sign = 1.0 if wall in ("wall_px", "wall_py") else -1.0
+    return room.size_m[axis] / 2 - sign * (float(xy[axis]) - room.center_xy[axis])
+
+
+def _nearest_wall(room, xy: np.ndarray) -> str:
+    """The wall (engine.scene.WALL_NAMES) xy (2,) is nearest to."""
+    return min(WALL_NAMES, key=lambda wall: _wall_gap_m(room, xy, wall))
+
+
+def _mean_heading(left: np.ndarray, right: np.ndarray) -> float:
+    """The way two (4, 4) sole poses point: the circular mean of their yaws (rad)."""
+    yaws = [yaw_of(T[:3, :3]) for T in (left, right)]
+    return float(math.atan2(sum(map(math.sin, yaws)), sum(map(math.cos, yaws))))
+
+
+def _wrap(angle_rad: float) -> float:
+    return (angle_rad + math.pi) % (2 * math.pi) - math.pi
 
 
 def _stance(joints: np.ndarray, pelvis_xy: np.ndarray) -> Stance:

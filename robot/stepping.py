@@ -26,6 +26,7 @@ plan is a reference, not a script of the robot's state.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,6 +38,8 @@ from engine import rotations as rot
 from engine.errors import EgoPriMoError
 from robot.control import SOLE_FRAMES, StepTargets, flatten_sole, g1_urdf_with_soles
 from robot.retarget import SIDES, yaw_of
+
+log = logging.getLogger(__name__)
 
 Pair = tuple[np.ndarray, np.ndarray]  # (left, right) (4, 4) sole poses, world
 
@@ -90,12 +93,22 @@ class StepConfig:
     # placo's footsteps must end this close to a waypoint (else WalkPlanError); the live robot, which plans its next
     # walk from where this one ends, takes 0.08 (its planner ended 3-5 cm short of 8 goals in 150 s of prompts)
     reach_tolerance_m: float = 0.02
+    # placo's naive planner clips each of a step's forward, side and turn to its limit on its own: a walk ahead, to
+    # the side and turning at once takes steps at all three limits (the live robot fell in such steps, walking a
+    # curve). A walk's limits are shared out instead: each step goes the same share of the walk, and its forward,
+    # side and turn, each as a share of its limit, add up to at most combined_step_limit
+    combined_step_limit: float = 1.75
+    # a walk of at least face_the_way_m whose way lies within face_the_way_deg of both where the feet point and
+    # where they are to point (a curve, not a side step or a walk back) goes through a stance half way, facing the
+    # way: walked straight at it, its first steps went sideways (0.08 m a step), 15 steps for 0.8 m of a curve
+    face_the_way_m: float = 0.4
+    face_the_way_deg: float = 60.0
 
     def __post_init__(self):
         positive = ("single_support_s", "double_support_ratio", "start_end_double_support_ratio", "foot_height_m",
                     "max_step_forward_m", "max_step_backward_m", "max_step_side_m", "max_turn_rad",
                     "sole_length_m", "sole_width_m", "path_tolerance_m", "stance_tolerance_m",
-                    "stance_tolerance_deg", "reach_tolerance_m")
+                    "stance_tolerance_deg", "reach_tolerance_m", "combined_step_limit")
         bad = {n: getattr(self, n) for n in positive if not (math.isfinite(getattr(self, n)) and getattr(self, n) > 0)}
         if bad:
             raise ValueError(f"StepConfig: these must be positive finite numbers: {bad}")
@@ -138,6 +151,57 @@ def _parameters(config: StepConfig, com_height_m: float, feet_spacing_m: float):
     p.walk_max_dx_forward, p.walk_max_dx_backward = config.max_step_forward_m, config.max_step_backward_m
     p.walk_max_dy, p.walk_max_dtheta = config.max_step_side_m, config.max_turn_rad
     return p
+
+
+def _facing_the_way(current: Pair, waypoints: Sequence[Pair], config: StepConfig, spacing_m: float) -> list[Pair]:
+    """The waypoints, each curve among them (StepConfig.face_the_way_m / _deg) preceded by a
+    stance half way along it, facing the way."""
+    out: list[Pair] = []
+    here = side_by_side(*current, spacing_m)
+    for goal in waypoints:
+        there = side_by_side(flatten_sole(goal[0]), flatten_sole(goal[1]), spacing_m)
+        mid_here, mid_there = 0.5 * (here[0][:3, 3] + here[1][:3, 3]), 0.5 * (there[0][:3, 3] + there[1][:3, 3])
+        way = mid_there - mid_here
+        heading_here, heading_there = yaw_of(here[0][:3, :3]), yaw_of(there[0][:3, :3])
+        way_heading = math.atan2(float(way[1]), float(way[0]))
+        limit = math.radians(config.face_the_way_deg)
+        if (float(np.linalg.norm(way[:2])) >= config.face_the_way_m and abs(_wrap(way_heading - heading_here)) <= limit
+                and abs(_wrap(way_heading - heading_there)) <= limit
+                and abs(_wrap(way_heading - heading_here)) > math.radians(10.0)):
+            across = np.array([-math.sin(way_heading), math.cos(way_heading), 0.0])
+            half = []
+            for sign in (1.0, -1.0):
+                T = np.eye(4)
+                T[:3, :3] = rot.rotation_about_z(way_heading)
+                T[:3, 3] = mid_here + 0.5 * way + sign * 0.5 * spacing_m * across
+                T[2, 3] = 0.0
+                half.append(T)
+            out.append((half[0], half[1]))
+        out.append(goal)
+        here = there
+    return out
+
+
+def _share_step_limits(params, config: StepConfig, current: Pair, goal: Pair) -> None:
+    """Set params' step limits for the walk from `current` to `goal` (StepConfig.combined_step_limit):
+    in the frame of the current stance the walk is (dx, dy, dyaw); at the config's limits it takes
+    n = the largest of |dx| / forward (or backward), |dy| / side, |dyaw| / turn steps; each limit
+    becomes its axis' share of the walk per step, the shares scaled down so that they add up to at
+    most combined_step_limit, and kept at least a quarter of the config's (the last steps correct
+    what is left on every axis)."""
+    here, there = side_by_side(*current), side_by_side(*goal)
+    T_rel = np.linalg.inv(here[0]) @ there[0]  # left sole to left sole, in the current stance's heading
+    dx, dy, dyaw = float(T_rel[0, 3]), float(T_rel[1, 3]), yaw_of(T_rel[:3, :3])
+    forward = config.max_step_forward_m if dx >= 0 else config.max_step_backward_m
+    shares = np.array([abs(dx) / forward, abs(dy) / config.max_step_side_m, abs(dyaw) / config.max_turn_rad])
+    n = max(float(shares.max()), 1e-9)
+    shares = shares / n
+    shares *= min(1.0, config.combined_step_limit / max(float(shares.sum()), 1e-9))
+    shares = np.maximum(shares, 0.25)
+    params.walk_max_dx_forward = config.max_step_forward_m * (shares[0] if dx >= 0 else 1.0)
+    params.walk_max_dx_backward = config.max_step_backward_m * (shares[0] if dx < 0 else 1.0)
+    params.walk_max_dy = config.max_step_side_m * shares[1]
+    params.walk_max_dtheta = config.max_turn_rad * shares[2]
 
 
 def _pair_change(a: Pair, b: Pair) -> tuple[float, float]:
@@ -288,18 +352,19 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
     current = (flatten_sole(T_left), flatten_sole(T_right))
     spacing = float(np.linalg.norm(current[0][:2, 3] - current[1][:2, 3]))
     params = _parameters(config, float(com_world_m[2]), spacing)
-    planner = placo.FootstepsPlannerNaive(params)
     side_enum = {"left": placo.HumanoidRobot_Side.left, "right": placo.HumanoidRobot_Side.right}
     placo_steps = None
     footsteps: list[Footstep] = [Footstep("left", current[0]), Footstep("right", current[1])]
     flying = "left"
-    for goal in waypoints:
+    for goal in _facing_the_way(current, waypoints, config, spacing):
         # placo's naive planner puts the feet params.feet_spacing apart and never reaches a stance of another
         # spacing (a 29 cm goal from 24 cm took its cap of 100 footsteps): each goal is put at the walk's spacing
         goal = side_by_side(flatten_sole(goal[0]), flatten_sole(goal[1]), spacing)
         move, turn = _pair_change(current, goal)
         if move < 0.01 and turn < math.radians(2.0):
             continue
+        _share_step_limits(params, config, current, goal)
+        planner = placo.FootstepsPlannerNaive(params)
         planner.configure(goal[0], goal[1])
         planned = planner.plan(side_enum[flying], current[0], current[1])
         new = list(planned)[2:]  # the first two are the feet where they stand
@@ -315,6 +380,16 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
             left = next(f for f in reversed(footsteps) if f.side == "left").T_world_sole
             right = next(f for f in reversed(footsteps) if f.side == "right").T_world_sole
             current = (left, right)
+            # the naive planner can end with the feet staggered (a 1 m walk backward: the last foot on its goal, the
+            # other 4 cm short of it): one more step of the other foot squares them up on the goal
+            i = SIDES.index(flying)
+            if _pair_change((current[i], current[i]), (goal[i], goal[i]))[0] > 0.01:
+                step = placo.Footstep(params.foot_width, params.foot_length)
+                step.side, step.frame = side_enum[flying], goal[i]
+                placo_steps.append(step)
+                footsteps.append(Footstep(flying, goal[i].copy()))
+                current = (goal[0], current[1]) if flying == "left" else (current[0], goal[1])
+                flying = "right" if flying == "left" else "left"
         off_m, off_rad = _pair_change(current, goal)
         if off_m > config.reach_tolerance_m or off_rad > math.radians(3.0):
             mid = np.round(0.5 * (goal[0][:2, 3] + goal[1][:2, 3]), 2).tolist()
@@ -643,7 +718,8 @@ class StepSequence:
             try:
                 plan = plan_walk(measured[0], measured[1], controller.robot.com_world(), what, self.config,
                                  q_robot=controller.robot.state.q)
-            except WalkPlanError:
+            except WalkPlanError as error:
+                log.warning("stepping: a walk phase is left out: %s", error)
                 return None  # nothing to step (or not reachable): the next phase starts from here
             self.footsteps += plan.n_steps
             return plan

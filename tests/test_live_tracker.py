@@ -202,8 +202,9 @@ def test_the_live_robot_steps_where_the_reference_walks_and_turns(sim, trackers,
     state = sim.observe()
     yaw_deg = np.degrees(yaw_of(np.asarray(rot.quat_wxyz_to_matrix(state.base_quat_wxyz))))
     assert stepped and tracker.falls == 0 and tracker.walk_error == ""
-    if kind == "walk":
-        assert state.base_pos_m[0] > 0.3 and abs(yaw_deg) < 10, (state.base_pos_m, yaw_deg)
+    if kind == "walk":  # the first walk's next is planned from where it ends and stepped on at once
+        assert state.base_pos_m[0] > 0.8 and abs(yaw_deg) < 10, (state.base_pos_m, yaw_deg)
+        assert tracker.chained_walks >= 1
     else:
         assert (yaw_deg > 20) if kind == "left" else (yaw_deg < -20), yaw_deg  # ~5 deg/s: its own pace
         assert np.linalg.norm(state.base_pos_m[:2]) < 0.2
@@ -226,8 +227,8 @@ def test_a_walk_goes_at_most_its_length_and_the_robot_lags_at_most_its_lag(sim, 
 
 
 def test_a_walk_takes_at_most_walk_max_steps_footsteps(sim, trackers):
-    """A side step of 1 m to the left: at 0.05 m a step (StepConfig.max_step_side_m) the next
-    walk goes 6 steps' worth (walk_max_steps), 0.3 m, not walk_max_m's 0.8."""
+    """A side step of 1 m to the left: at the live steps' 0.08 m a step (max_step_side_m) the next
+    walk goes 6 steps' worth (walk_max_steps), 0.48 m, not walk_max_m's 0.8."""
     stand = _standing()
     beside = stand + np.array([0.0, 1.0, 0.0])
     reference = lambda t_s: stand if t_s < 0.5 else beside  # noqa: E731
@@ -235,9 +236,33 @@ def test_a_walk_takes_at_most_walk_max_steps_footsteps(sim, trackers):
     tracker.reset(reference)
     start_x, start_y, _ = tracker._robot_stance()
     left, right = tracker._walk_goal(reference, 0.0)
-    assert 0.5 * (left[1, 3] + right[1, 3]) - start_y == pytest.approx(6 * 0.05, abs=1e-3)
+    side_m = tracker.config.step_config.max_step_side_m
+    assert 6 * side_m < 0.8
+    assert 0.5 * (left[1, 3] + right[1, 3]) - start_y == pytest.approx(6 * side_m, abs=1e-3)
     assert abs(0.5 * (left[0, 3] + right[0, 3]) - start_x) < 0.01
 
+
+
+def test_a_reference_that_turns_on_and_on_is_followed_the_way_it_turns(sim, trackers):
+    """The model's "turn left" turns ~40 deg/s for seconds, far faster than the robot: the robot
+    turns left all along, walk after walk (the lag was once held only between walks: by a
+    walk's end the reference was 184 deg past the robot, which reads as 176 deg to the right,
+    and the robot turned back 117 deg)."""
+    from engine import rotations as rot
+    from robot.retarget import yaw_of
+
+    stand = _standing()
+    reference = lambda t_s: stand @ rot.rotation_about_z(np.radians(40.0) * max(0.0, t_s - 1.0)).T  # noqa: E731
+    tracker = trackers(sim)
+    tracker.reset(reference)
+    turned_deg, last = 0.0, 0.0
+    while tracker.clock_s < 14.0:
+        assert tracker.tick(reference).fell is None
+        yaw = float(np.degrees(yaw_of(np.asarray(rot.quat_wxyz_to_matrix(sim.observe().base_quat_wxyz)))))
+        step = (yaw - last + 180.0) % 360.0 - 180.0
+        turned_deg, last = turned_deg + step, yaw
+        assert turned_deg > -10.0, tracker.clock_s
+    assert turned_deg > 120.0 and tracker.chained_walks >= 1, (turned_deg, tracker.chained_walks)
 
 
 def test_a_reference_far_from_the_origin_is_followed(sim, trackers):
@@ -339,8 +364,8 @@ def test_a_reference_that_kicks_is_swung_on_one_foot(sim, trackers):
 
 def test_in_one_world_the_robot_walks_to_where_the_reference_will_stand(sim, trackers):
     """reference_to_sim set (the live session, its engine planning from the robot's path): no
-    anchor; the walk goes toward the reference's stance 2 s ahead, at most 6 footsteps of 0.1 m,
-    and a reference standing where the robot stands asks for no walk."""
+    anchor; the walk goes toward the reference's stance 2 s ahead, at most walk_max_m (6 footsteps
+    of 0.2 m), and a reference standing where the robot stands asks for no walk."""
     stand = _standing()
     ahead = stand + np.array([2.0, 0.0, 0.0])
     tracker = trackers(sim)
@@ -349,7 +374,8 @@ def test_in_one_world_the_robot_walks_to_where_the_reference_will_stand(sim, tra
     start_x = tracker._robot_stance()[0]
     assert tracker._walk_goal(lambda t_s: stand, 0.0) is None
     left, right = tracker._walk_goal(lambda t_s: ahead, 0.0)
-    assert 0.5 * (left[0, 3] + right[0, 3]) - start_x == pytest.approx(0.6, abs=0.01)
+    walk_m = min(tracker.config.walk_max_m, 6 * tracker.config.step_config.max_step_forward_m)
+    assert 0.5 * (left[0, 3] + right[0, 3]) - start_x == pytest.approx(walk_m, abs=0.01)
     assert tracker._walk_anchor is None
     assert tracker._lag_m(lambda t_s: ahead, 0.0) == pytest.approx(2.0 - start_x + stand[[7, 8], 0].mean(), abs=0.05)
 
@@ -404,3 +430,24 @@ def test_a_walk_stops_short_of_an_object_in_the_way():
             assert tracker.blocked_by == "obj0_box"
         finally:
             sim.close()
+
+
+def test_a_walk_stops_inside_the_walls():
+    """In a 3 m x 3 m room, the reference 3 m ahead: the walk ends with the feet's middle
+    wall_clearance_m inside the wall at +x (walked straight at it, the swinging toe stubbed on
+    the wall and the robot fell), and says so; a walk away from it is not held back."""
+    from engine.scene import Room, Scene
+
+    stand = _standing()
+    sim = SimulatedG1(Scene(room=Room(size_m=(3.0, 3.0))), realtime=False)
+    tracker = LiveTracker(sim, config=LiveConfig(stepping=False, walk_max_m=3.0, walk_max_steps=50))
+    try:
+        tracker.reset(lambda t_s: stand)
+        for dx, expect_x, blocked in ((3.0, 1.5 - 0.4, "wall_px"), (-1.0, -1.0, "")):
+            tracker._walk_anchor = None
+            goal = tracker._walk_goal(lambda t_s: stand if t_s < 0.5 else stand + np.array([dx, 0.0, 0.0]), 0.0)
+            mid_x = 0.5 * (goal[0][0, 3] + goal[1][0, 3])
+            assert mid_x == pytest.approx(expect_x, abs=0.05), (dx, mid_x)
+            assert tracker.blocked_by == blocked
+    finally:
+        sim.close()

@@ -120,6 +120,19 @@ def test_a_stance_wider_than_the_feet_is_walked_to_at_their_spacing():
     np.testing.assert_allclose(right[:2, 3], [0.27, -0.10], atol=0.01)
 
 
+def test_a_walk_backward_ends_with_both_feet_on_its_goal():
+    """placo's naive planner ends a 1 m walk backward with the last foot on the goal and the
+    other 4 cm short (it was refused as not reaching the stance, and `robot track` stood
+    still): one more step squares the feet up on the goal."""
+    start = (sole(0.0, 0.12), sole(0.0, -0.12))
+    goal = (sole(-1.0, 0.12), sole(-1.0, -0.12))
+    plan = plan_walk(*start, np.array([0.0, 0.0, 0.68]), [goal])
+    for side, T_goal in zip(("left", "right"), goal):
+        np.testing.assert_allclose(plan.sole(side, plan.duration_s)[:2, 3], T_goal[:2, 3], atol=0.01)
+    sides = [f.side for f in plan.footsteps[2:]]
+    assert all(a != b for a, b in zip(sides, sides[1:]))  # the feet still alternate
+
+
 def test_a_free_swing_is_fitted_into_the_envelope_the_robot_holds():
     """A retargeted kick's sole path (standing sole's frame): the heading turns evenly from
     lift-off to landing, whatever the pointed foot read as mid-swing; the sole stays across
@@ -237,3 +250,26 @@ def test_a_left_foot_kick_in_single_support(forward_m, height_m, swing_s, sole_c
     assert result.reach_m > forward_m - 0.02 and result.highest_m > height_m - 0.02  # the kick was carried out
     assert result.falls == 0 and result.contacts_at_end == (True, True) and result.pd_fallbacks == 0
     assert result.stance_slip_m < 0.02 and result.stance_turn_deg < 8.0
+
+
+def test_a_walk_ahead_aside_and_turning_shares_its_step_limits():
+    """placo's naive planner clips a step's forward, side and turn each to its own limit: a walk
+    0.7 m ahead, 0.5 m to the left and turning 30 deg took steps at all three limits at once (the
+    live robot fell in them). Shared out, no step goes further, summed over the three as shares
+    of their limits, than StepConfig.combined_step_limit (and the quarter-limit floor)."""
+    from robot.live import LIVE_STEPS
+
+    config = LIVE_STEPS
+    start = (sole(0.0, 0.12), sole(0.0, -0.12))
+    goal = (sole(0.7, 0.62, 30.0), sole(0.7 + 0.24 * math.sin(math.radians(30.0)), 0.62 - 0.24 * math.cos(
+        math.radians(30.0)), 30.0))
+    plan = plan_walk(*start, np.array([0.0, 0.0, 0.68]), [goal], config)
+    worst = 0.0
+    for before, step in zip(plan.footsteps[1:], plan.footsteps[2:]):  # each step, in the frame of the foot it leaves
+        rel = np.linalg.inv(before.T_world_sole) @ step.T_world_sole
+        across = abs(rel[1, 3]) - 0.24  # the feet's spacing is not a step
+        forward = rel[0, 3] / 2 if rel[0, 3] > 0 else -rel[0, 3] / 2  # a foot passes the other: twice the step
+        share = (forward / (config.max_step_forward_m if rel[0, 3] > 0 else config.max_step_backward_m)
+                 + max(across, 0.0) / config.max_step_side_m + abs(yaw_of(rel[:3, :3])) / config.max_turn_rad)
+        worst = max(worst, share)
+    assert worst <= config.combined_step_limit + 0.5, worst  # unshared: up to 3

@@ -10,7 +10,8 @@ Per walk: the falls (simulated s), the walks stepped, how many were stepped on s
 from the last one's end (chained), where the pelvis ended, and the wall time. This is how
 the falls of walks that combined full steps ahead, aside and turning (placo's naive
 planner clips each axis on its own: robot.stepping._share_step_limits) and of walks into
-the wall (robot.live's _clear_way) were found: 8 falls in 6 x 60 s before, 0 after.
+the wall (robot.live's _clear_way) were found: 6 falls in the first five walks of 60 s
+before (2 straight ahead, at the wall; 4 in the +15 deg/s curve), 0 in all six after.
 
     python bench/live_curves.py                    # ~2 min on 2 cores
     python bench/live_curves.py --duration 120 --walks 0.45,15 0.6,0

@@ -84,13 +84,14 @@ REFERENCE_FAILURES = (EgoPriMoError, ValueError, FloatingPointError)
 log = logging.getLogger(__name__)
 
 REFERENCE_FPS = 30.0
-# the live robot's steps: 0.2 m forward, 0.08 m back or sideways, 0.35 rad turns, 0.4 s on one foot. With the walking
+# the live robot's steps: 0.2 m forward, 0.08 m back or sideways, 0.35 rad turns, 0.4 s on one foot, the limits shared
+# among a walk's axes and curves walked facing the way (StepConfig.combined_step_limit, face_the_way_m). With the walking
 # capture-point gain at 6 (ControllerConfig.step_dcm_gain_1_s) these held in all 9 of bench/gait_sweep.py's walks
 # (forward 2.5 m, back 1 m, turns of +-90 deg, walk-and-turn, side and diagonal walks of 0.5-0.8 m; 0.1 m / 0.5 s
 # steps, StepConfig's, took twice as long); 0.25 m, or 0.35 s on one foot, fell. A live walk may end 8 cm short of
 # its goal: the next one starts from where it ends
 LIVE_STEPS = StepConfig(max_step_forward_m=0.20, max_step_backward_m=0.08, max_step_side_m=0.08, max_turn_rad=0.35,
-                        single_support_s=0.4, reach_tolerance_m=0.08)
+                        single_support_s=0.4, reach_tolerance_m=0.08, combined_step_limit=1.75, face_the_way_m=0.4)
 KICK_SET_OFF_SPEED_M_S = 0.1  # a kick's path starts where the swinging foot moved slower than this
 LAG_EVERY_S = 0.1  # how often the robot's lag behind the reference is measured
 SOLVE_TIMES_KEPT = 2500  # the controller's QP solve times kept (10 s at 250 Hz)
@@ -107,8 +108,9 @@ class LiveConfig:
     max_squat_m: float = 0.2  # the CoM target goes at most this far below standing (deeper squats sank, fell)
     max_torso_tilt_deg: float = 40.0  # the torso target leans at most this far from upright
     # stepping: where the reference's feet go over the next step_horizon_s decides a walk (planned in a process of
-    # its own, robot.footwork), at most walk_max_m / walk_max_turn_deg at a time, from where the robot stands; the
-    # robot walks at its own pace and looks again when the walk is done. Off: the feet stay planted
+    # its own, robot.footwork), at most walk_max_m / walk_max_turn_deg at a time (6 steps of LIVE_STEPS), from where
+    # the robot stands; the robot walks at its own pace and, near a walk's end, looks for the next (chain_ahead_s).
+    # Off: the feet stay planted
     stepping: bool = True
     step_horizon_s: float = 2.0
     # the reference's feet move less than this and turn less than ... (a "stand still" or a wave from the model

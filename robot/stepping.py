@@ -93,23 +93,25 @@ class StepConfig:
     # placo's footsteps must end this close to a waypoint (else WalkPlanError); the live robot, which plans its next
     # walk from where this one ends, takes 0.08 (its planner ended 3-5 cm short of 8 goals in 150 s of prompts)
     reach_tolerance_m: float = 0.02
-    # placo's naive planner clips each of a step's forward, side and turn to its limit on its own: a walk ahead, to
-    # the side and turning at once takes steps at all three limits (the live robot fell in such steps, walking a
-    # curve). A walk's limits are shared out instead: each step goes the same share of the walk, and its forward,
-    # side and turn, each as a share of its limit, add up to at most combined_step_limit
-    combined_step_limit: float = 1.75
-    # a walk of at least face_the_way_m whose way lies within face_the_way_deg of both where the feet point and
-    # where they are to point (a curve, not a side step or a walk back) goes through a stance half way, facing the
-    # way: walked straight at it, its first steps went sideways (0.08 m a step), 15 steps for 0.8 m of a curve
-    face_the_way_m: float = 0.4
+    # None: placo's naive planner's own step limits. A number: a walk's limits are shared out among its axes, each
+    # step going the same share of the walk, its forward, side and turn, each as a share of its limit, adding up to
+    # at most this (the live robot's, LIVE_STEPS: in curves it fell in steps near all three limits at once; offline,
+    # the nine walks of bench/gait_sweep.py took 17 % longer with it, and held without it)
+    combined_step_limit: float | None = None
+    # None: off. A number: a walk of at least this long whose way lies within face_the_way_deg of both where the
+    # feet point and where they are to point (a curve, not a side step or a walk back) goes through a stance half
+    # way, facing the way (the live robot's: its curves' first steps went sideways)
+    face_the_way_m: float | None = None
     face_the_way_deg: float = 60.0
 
     def __post_init__(self):
         positive = ("single_support_s", "double_support_ratio", "start_end_double_support_ratio", "foot_height_m",
                     "max_step_forward_m", "max_step_backward_m", "max_step_side_m", "max_turn_rad",
                     "sole_length_m", "sole_width_m", "path_tolerance_m", "stance_tolerance_m",
-                    "stance_tolerance_deg", "reach_tolerance_m", "combined_step_limit")
+                    "stance_tolerance_deg", "reach_tolerance_m")
         bad = {n: getattr(self, n) for n in positive if not (math.isfinite(getattr(self, n)) and getattr(self, n) > 0)}
+        bad.update({n: getattr(self, n) for n in ("combined_step_limit", "face_the_way_m")
+                    if getattr(self, n) is not None and not (math.isfinite(getattr(self, n)) and getattr(self, n) > 0)})
         if bad:
             raise ValueError(f"StepConfig: these must be positive finite numbers: {bad}")
 
@@ -356,15 +358,16 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
     placo_steps = None
     footsteps: list[Footstep] = [Footstep("left", current[0]), Footstep("right", current[1])]
     flying = "left"
-    for goal in _facing_the_way(current, waypoints, config, spacing):
+    for goal in (waypoints if config.face_the_way_m is None else _facing_the_way(current, waypoints, config, spacing)):
         # placo's naive planner puts the feet params.feet_spacing apart and never reaches a stance of another
         # spacing (a 29 cm goal from 24 cm took its cap of 100 footsteps): each goal is put at the walk's spacing
         goal = side_by_side(flatten_sole(goal[0]), flatten_sole(goal[1]), spacing)
         move, turn = _pair_change(current, goal)
         if move < 0.01 and turn < math.radians(2.0):
             continue
-        _share_step_limits(params, config, current, goal)
-        planner = placo.FootstepsPlannerNaive(params)
+        if config.combined_step_limit is not None:
+            _share_step_limits(params, config, current, goal)
+        planner = placo.FootstepsPlannerNaive(params)  # it reads the step limits when made
         planner.configure(goal[0], goal[1])
         planned = planner.plan(side_enum[flying], current[0], current[1])
         new = list(planned)[2:]  # the first two are the feet where they stand

@@ -253,23 +253,30 @@ def test_a_left_foot_kick_in_single_support(forward_m, height_m, swing_s, sole_c
 
 
 def test_a_walk_ahead_aside_and_turning_shares_its_step_limits():
-    """placo's naive planner clips a step's forward, side and turn each to its own limit: a walk
-    0.7 m ahead, 0.5 m to the left and turning 30 deg took steps at all three limits at once (the
-    live robot fell in them). Shared out, no step goes further, summed over the three as shares
-    of their limits, than StepConfig.combined_step_limit (and the quarter-limit floor)."""
-    from robot.live import LIVE_STEPS
+    """LIVE_STEPS share a walk's step limits among its axes (StepConfig.combined_step_limit):
+    a walk 0.7 m ahead, 0.5 m to the left, turning 30 deg needs the most steps to the side, so
+    the side limit stays near full while forward and turn shrink to the walk's proportions, the
+    three shares adding up to at most 1.75 (a quarter of each kept); the walk still ends on its
+    goal. StepConfig()'s walks keep placo's own limits."""
+    import dataclasses
 
-    config = LIVE_STEPS
+    import placo
+
+    from robot.live import LIVE_STEPS
+    from robot.stepping import _parameters, _share_step_limits
+
     start = (sole(0.0, 0.12), sole(0.0, -0.12))
-    goal = (sole(0.7, 0.62, 30.0), sole(0.7 + 0.24 * math.sin(math.radians(30.0)), 0.62 - 0.24 * math.cos(
-        math.radians(30.0)), 30.0))
-    plan = plan_walk(*start, np.array([0.0, 0.0, 0.68]), [goal], config)
-    worst = 0.0
-    for before, step in zip(plan.footsteps[1:], plan.footsteps[2:]):  # each step, in the frame of the foot it leaves
-        rel = np.linalg.inv(before.T_world_sole) @ step.T_world_sole
-        across = abs(rel[1, 3]) - 0.24  # the feet's spacing is not a step
-        forward = rel[0, 3] / 2 if rel[0, 3] > 0 else -rel[0, 3] / 2  # a foot passes the other: twice the step
-        share = (forward / (config.max_step_forward_m if rel[0, 3] > 0 else config.max_step_backward_m)
-                 + max(across, 0.0) / config.max_step_side_m + abs(yaw_of(rel[:3, :3])) / config.max_turn_rad)
-        worst = max(worst, share)
-    assert worst <= config.combined_step_limit + 0.5, worst  # unshared: up to 3
+    c, s_ = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    goal = (sole(0.7 - 0.12 * s_, 0.5 + 0.12 * c, 30.0), sole(0.7 + 0.12 * s_, 0.5 - 0.12 * c, 30.0))
+    params = _parameters(LIVE_STEPS, 0.68, 0.24)
+    _share_step_limits(params, LIVE_STEPS, start, goal)
+    shares = np.array([params.walk_max_dx_forward / LIVE_STEPS.max_step_forward_m,
+                       params.walk_max_dy / LIVE_STEPS.max_step_side_m, params.walk_max_dtheta / LIVE_STEPS.max_turn_rad])
+    assert shares[1] > 0.9 and shares[0] < 0.7 and 0.25 <= shares[2] < 0.5, shares
+    assert shares.sum() <= LIVE_STEPS.combined_step_limit + 0.25 * 3, shares
+    plan = plan_walk(*start, np.array([0.0, 0.0, 0.68]), [goal], LIVE_STEPS)
+    for side, T_goal in zip(("left", "right"), goal):
+        np.testing.assert_allclose(plan.sole(side, plan.duration_s)[:2, 3], T_goal[:2, 3], atol=LIVE_STEPS.reach_tolerance_m)
+    assert StepConfig().combined_step_limit is None and isinstance(params, placo.HumanoidParameters)
+    with pytest.raises(ValueError, match="combined_step_limit"):
+        dataclasses.replace(LIVE_STEPS, combined_step_limit=0.0)

@@ -89,7 +89,11 @@ def bench_live(duration_s: float = 60.0, every_s: float = 5.0, say=print, sessio
             next_sample += 1.0
         if session.tracker.falls > falls_seen:
             falls_seen = session.tracker.falls
-            fall_prompts.append(f"{session.clock_s:.1f} s, prompt {prompt!r}")
+            tracker = session.tracker
+            event = tracker.fall_events[-1] if tracker.fall_events else None
+            doing = tracker.fall_doings[-1] if tracker.fall_doings else "?"
+            fall_prompts.append(f"{session.clock_s:.1f} s, prompt {prompt!r}, {doing}"
+                                + (f": {event.reason}" if event is not None else ""))
         time.sleep(0.01)
     status = session.engine.status()
     for line in fall_prompts:

@@ -28,7 +28,8 @@ are bent), at its own pace (LIVE_STEPS: 0.2 m, 0.35 rad a step). Walks are plann
 `chain_ahead_s` before a walk ends the next is planned from where it leaves the feet, and
 stepped on at once if they landed there (`chained_walks`); otherwise, at a walk's end, the
 next is asked for if the reference still walks, else the robot follows the posture again,
-planted where it stands. `reference_lag_m` is how far the robot stands from where
+planted where it stands. While it steps the legs and waist hold the stand pose and the arms
+go `arm_share_while_stepping` of the way to the reference's. `reference_lag_m` is how far the robot stands from where
 the re-anchored reference stands now. Kicks: when, planted, the reference swings one foot
 up (a kick, a lift) within the next `kick_horizon_s`, the robot shifts its balance onto
 the other foot and swings that one along the reference's path fitted into what it holds
@@ -143,6 +144,10 @@ class LiveConfig:
     # a squat or a reach fell (5 of 6 falls in 450 s of prompts, bench/live_falls.py --prompts all, were in a walk
     # or its settling)
     walk_blend_s: float = 0.8
+    # while stepping, the arms go this share of the way from the stand pose to the reference's (robot.follower; at
+    # the joint speed limit): at 0.5, 0 falls in 2 x 150 s of thirteen kinds of prompt (bench/live_falls.py
+    # --prompts all, seeds 0 and 1), the speed limit slowing the arms on ~4.5 % of ticks (0-0.3 % at 0)
+    arm_share_while_stepping: float = 0.5
     # kicks: when, planted, the reference swings one foot (kick_min_height_m up or more, for kick_min_s or more,
     # from a moment after now to a landing within kick_horizon_s, the other foot within kick_off_floor_m of the
     # floor all along), the robot shifts its balance onto the other foot and swings it along the reference's path,
@@ -330,7 +335,7 @@ class LiveTracker:
         self.follower = ReferenceFollower(self.controller, FollowConfig(
             ramp_in_s=config.ramp_in_s, stepping=False, max_joint_speed_rad_s=config.max_joint_speed_rad_s,
             max_squat_m=config.max_squat_m, max_torso_tilt_deg=config.max_torso_tilt_deg,
-            walk_blend_s=config.walk_blend_s))
+            walk_blend_s=config.walk_blend_s, arm_share_while_stepping=config.arm_share_while_stepping))
         self.clock_offset_s = 0.0
         self.falls = 0
         self.fall_events: list[FallEvent] = []

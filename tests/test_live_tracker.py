@@ -451,3 +451,26 @@ def test_a_walk_stops_inside_the_walls():
             assert tracker.blocked_by == blocked
     finally:
         sim.close()
+
+
+def test_the_arms_follow_the_reference_part_way_while_stepping(sim, trackers):
+    """A reference that walks forward with its right arm straight up: while the robot steps, the
+    right arm goes arm_share_while_stepping of the way from the stand pose to the reference's
+    (the wrist well above where it hangs), the left stays down."""
+    up = _pose(True)
+
+    def reference(t_s: float) -> np.ndarray:
+        return up + np.array([0.5 * min(max(0.0, t_s - 1.0), 6.0), 0.0, 0.0])
+
+    tracker = trackers(sim)
+    tracker.reset(lambda t_s: _standing())
+    hanging_z = _wrist_z(tracker)
+    tracker.reset(reference)
+    stepped_s, wrist_z = 0.0, []
+    while tracker.clock_s < 6.0:
+        assert tracker.tick(reference).fell is None
+        if tracker.stepping:
+            stepped_s += tracker.dt_s
+            if stepped_s > 1.5:  # past the walk's blend
+                wrist_z.append(_wrist_z(tracker))
+    assert wrist_z and min(wrist_z) > hanging_z + 0.15, (hanging_z, min(wrist_z) if wrist_z else None)

@@ -76,7 +76,7 @@ from robot.retarget import (SIDES, RetargetConfig, RetargetInputError, RetargetS
                             yaw_of)
 from robot.sim import SimulatedG1
 from robot.stand_in import SMPL_FEET, STAND_INS, StandInRules, foot_lift_m
-from robot.stepping import StepConfig, SwingPlan, fit_swing_to_envelope
+from robot.stepping import StepConfig, SwingPlan, fit_swing_to_envelope, pair_change
 
 # what a bad reference raises on its way to the motors (robot.retarget, robot.control, robot.sim all
 # raise EgoPriMoError subclasses that are also ValueErrors; numpy's LinAlgError is a ValueError too)
@@ -616,12 +616,11 @@ class LiveTracker:
             return
         self._chain_looked = walk
         left, right = walk.plan.end_soles()
-        mid = 0.5 * (left[:2, 3] + right[:2, 3])
-        end = (float(mid[0]), float(mid[1]), _mean_heading(left, right))
+        end = _soles_stance(left, right)
         goal = self._walk_goal(joints_at, t, robot=end, soles=(left, right), ahead_s=left_s)
         if goal is None:
             return
-        com = np.array([mid[0], mid[1], self.controller.robot.com_world()[2]])
+        com = np.array([end[0], end[1], self.controller.robot.com_world()[2]])
         self._chain = (self.planner.request(left, right, com, goal), walk)
 
     def _step_on(self, walk, t: float) -> bool:
@@ -631,13 +630,11 @@ class LiveTracker:
         if chained is None or chained[0] is not walk:
             return False
         c = self.config
-        planned = walk.plan.end_soles()
-        for f, T_planned in zip(SOLE_FRAMES, planned):
-            T = flatten_sole(self.controller.robot.get_T_world_frame(f))
-            off_deg = math.degrees(abs(_wrap(yaw_of(T[:3, :3]) - yaw_of(T_planned[:3, :3]))))
-            if float(np.linalg.norm(T[:2, 3] - T_planned[:2, 3])) > c.chain_tolerance_m or off_deg > c.chain_tolerance_deg:
-                log.info("live: the feet landed off the walk's end; the next walk is planned from where they are")
-                return False
+        measured = tuple(flatten_sole(self.controller.robot.get_T_world_frame(f)) for f in SOLE_FRAMES)
+        off_m, off_rad = pair_change(measured, walk.plan.end_soles())
+        if off_m > c.chain_tolerance_m or math.degrees(off_rad) > c.chain_tolerance_deg:
+            log.info("live: the feet landed off the walk's end; the next walk is planned from where they are")
+            return False
         self.chained_walks += 1
         self.follower.walk(chained[1], t)
         log.info("live: stepping on, a walk of %d steps (%.1f s) from t=%.2f s", chained[1].n_steps,
@@ -813,9 +810,7 @@ class LiveTracker:
             return
         if self.config.stand_in_rules.kind(ahead[0]):
             return
-        left, right = walk.plan.end_soles()
-        mid = 0.5 * (left[:2, 3] + right[:2, 3])
-        self._follow_anchor(_stance(*ahead), (float(mid[0]), float(mid[1]), _mean_heading(left, right)))
+        self._follow_anchor(_stance(*ahead), _soles_stance(*walk.plan.end_soles()))
 
     def _lag_ratio(self, dx: float, dy: float, dyaw: float) -> float:
         """How far behind (dx, dy, dyaw) puts the robot, as a share of max_lag_m / max_lag_turn_deg."""
@@ -908,9 +903,7 @@ class LiveTracker:
 
     def _robot_stance(self) -> tuple[float, float, float]:
         """(x m, y m, heading rad) of the robot's soles as last measured: their midpoint, their mean heading."""
-        left, right = (self.controller.robot.get_T_world_frame(f) for f in SOLE_FRAMES)
-        mid = 0.5 * (left[:2, 3] + right[:2, 3])
-        return float(mid[0]), float(mid[1]), self._stance_heading()
+        return _soles_stance(*(self.controller.robot.get_T_world_frame(f) for f in SOLE_FRAMES))
 
 
 Stance = FloorPose  # (x m, y m, heading rad) on the floor
@@ -934,8 +927,10 @@ def _mean_heading(left: np.ndarray, right: np.ndarray) -> float:
     return float(math.atan2(sum(map(math.sin, yaws)), sum(map(math.cos, yaws))))
 
 
-def _wrap(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2 * math.pi) - math.pi
+def _soles_stance(left: np.ndarray, right: np.ndarray) -> Stance:
+    """The stance of two (4, 4) sole poses: their midpoint (x, y m) and mean heading (rad)."""
+    mid = 0.5 * (left[:2, 3] + right[:2, 3])
+    return float(mid[0]), float(mid[1]), _mean_heading(left, right)
 
 
 def _stance(joints: np.ndarray, pelvis_xy: np.ndarray) -> Stance:

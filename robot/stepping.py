@@ -206,7 +206,7 @@ def _share_step_limits(params, config: StepConfig, current: Pair, goal: Pair) ->
     params.walk_max_dtheta = config.max_turn_rad * shares[2]
 
 
-def _pair_change(a: Pair, b: Pair) -> tuple[float, float]:
+def pair_change(a: Pair, b: Pair) -> tuple[float, float]:
     """(largest sole displacement m, largest heading change rad) between two pairs."""
     move = max(float(np.linalg.norm(a[i][:2, 3] - b[i][:2, 3])) for i in range(2))
     turn = max(abs(_wrap(yaw_of(a[i][:3, :3]) - yaw_of(b[i][:3, :3]))) for i in range(2))
@@ -260,8 +260,8 @@ def waypoints_from_soles(soles: np.ndarray, contacts: np.ndarray, config: StepCo
         if touched:
             stances.append(side_by_side(*landed))
     stances.append(side_by_side(flatten_sole(soles[-1, 0]), flatten_sole(soles[-1, 1])))
-    if len(stances) < 2 or (max(_pair_change(stances[0], s)[0] for s in stances) < 0.02 and
-                            max(_pair_change(stances[0], s)[1] for s in stances) < math.radians(3.0)):
+    if len(stances) < 2 or (max(pair_change(stances[0], s)[0] for s in stances) < 0.02 and
+                            max(pair_change(stances[0], s)[1] for s in stances) < math.radians(3.0)):
         return []
     mids = np.array([0.5 * (a[:2, 3] + b[:2, 3]) for a, b in stances])  # (S, 2)
     keep = sorted(_simplify(mids, 0, len(mids) - 1, config.path_tolerance_m) | {len(mids) - 1})
@@ -362,7 +362,7 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
         # placo's naive planner puts the feet params.feet_spacing apart and never reaches a stance of another
         # spacing (a 29 cm goal from 24 cm took its cap of 100 footsteps): each goal is put at the walk's spacing
         goal = side_by_side(flatten_sole(goal[0]), flatten_sole(goal[1]), spacing)
-        move, turn = _pair_change(current, goal)
+        move, turn = pair_change(current, goal)
         if move < 0.01 and turn < math.radians(2.0):
             continue
         if config.combined_step_limit is not None:
@@ -386,14 +386,14 @@ def plan_walk(T_left: np.ndarray, T_right: np.ndarray, com_world_m: np.ndarray, 
             # the naive planner can end with the feet staggered (a 1 m walk backward: the last foot on its goal, the
             # other 4 cm short of it): one more step of the other foot squares them up on the goal
             i = SIDES.index(flying)
-            if _pair_change((current[i], current[i]), (goal[i], goal[i]))[0] > 0.01:
+            if pair_change((current[i], current[i]), (goal[i], goal[i]))[0] > 0.01:
                 step = placo.Footstep(params.foot_width, params.foot_length)
                 step.side, step.frame = side_enum[flying], goal[i]
                 placo_steps.append(step)
                 footsteps.append(Footstep(flying, goal[i].copy()))
                 current = (goal[0], current[1]) if flying == "left" else (current[0], goal[1])
                 flying = "right" if flying == "left" else "left"
-        off_m, off_rad = _pair_change(current, goal)
+        off_m, off_rad = pair_change(current, goal)
         if off_m > config.reach_tolerance_m or off_rad > math.radians(3.0):
             mid = np.round(0.5 * (goal[0][:2, 3] + goal[1][:2, 3]), 2).tolist()
             raise WalkPlanError(f"placo's footstep planner did not reach the stance at {mid} m: its {len(new)} "
@@ -706,7 +706,7 @@ class StepSequence:
         the config's stance tolerance of the measured soles."""
         spacing = float(np.linalg.norm(measured[0][:2, 3] - measured[1][:2, 3]))
         for goal in goals:
-            move, turn = _pair_change((measured[0], measured[1]),
+            move, turn = pair_change((measured[0], measured[1]),
                                       side_by_side(flatten_sole(goal[0]), flatten_sole(goal[1]), spacing))
             if move > self.config.stance_tolerance_m or turn > math.radians(self.config.stance_tolerance_deg):
                 return False
